@@ -1,0 +1,59 @@
+"""Plant plugin base: the simulation ("truth") model that sim-ecu plays.
+
+Contract (checked for every registered plant by tests/unit/test_contracts.py):
+
+* ``Params``: a schema dataclass (:mod:`hil_runtime.params`) built from the YAML's
+  ``plant.params``; passed to ``__init__`` with a ``numpy.random.Generator``
+  (all randomness, e.g. sensor noise, comes from it: same seed, same run).
+* ``inputs``: the command channels it accepts, in order (DBC signal names of the
+  valve-command message).
+* ``reset(position_m=None)``: rest state (valves vented, chambers at ambient,
+  pistons at rest at ``position_m`` or the rig's default).
+* ``advance(dt_s, u)``: integrate the true dynamics over ``dt_s`` seconds with
+  the commanded valve input ``u`` held constant (the plant's own valve model adds
+  delays and dynamics; it integrates internally at its own fine step).
+* ``measure()``: the position sensor reading now (m): delayed, quantized, noisy.
+* ``truth``: a :class:`Truth` updated in place; simulation truth for validation.
+* ``time_s``: simulated time since reset.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+
+class Truth:
+    """Plant truth, SI units, updated in place."""
+
+    __slots__ = ("position_m", "velocity_m_s", "pressures_pa", "temperatures_k", "extra")
+
+    def __init__(self, n_chambers: int = 2) -> None:
+        self.position_m = 0.0
+        self.velocity_m_s = 0.0
+        self.pressures_pa = np.zeros(n_chambers)
+        self.temperatures_k = np.zeros(n_chambers)
+        self.extra: dict[str, float] = {}
+
+
+class Plant(ABC):
+    Params: ClassVar[type]
+    inputs: ClassVar[tuple[str, ...]]
+
+    def __init__(self, params: Any, rng: np.random.Generator) -> None:
+        self.params = params
+        self.rng = rng
+        self.truth = Truth()
+        self.time_s = 0.0
+
+    @abstractmethod
+    def reset(self, position_m: float | None = None) -> None: ...
+
+    @abstractmethod
+    def advance(self, dt_s: float, u: Sequence[float]) -> None: ...
+
+    @abstractmethod
+    def measure(self) -> float: ...
