@@ -1,0 +1,203 @@
+"""``hil-runtime``: run | sil | demo | supervise.
+
+Every command that takes a config also takes repeated ``--set dotted.key=value``.
+A bad config, scenario or argument prints one clear message per problem (file,
+key, reason) and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from .errors import BusError, ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = REPO_ROOT / "configs" / "gearbox.yaml"
+DEFAULT_SCENARIO = REPO_ROOT / "scenarios" / "gearbox_shifts.yaml"
+
+
+def add_config_args(ap: argparse.ArgumentParser, *, optional: bool = False) -> None:
+    if optional:
+        ap.add_argument("config", nargs="?", default=str(DEFAULT_CONFIG), metavar="CONFIG",
+                        help=f"rig YAML (default: {DEFAULT_CONFIG.relative_to(REPO_ROOT)})")
+    else:
+        ap.add_argument("config", metavar="CONFIG", help="rig YAML, e.g. configs/gearbox.yaml")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config value, e.g. --set loop.rate_hz=100 (repeatable)")
+
+
+def load_or_exit(args: argparse.Namespace) -> Any:
+    from .config import load_config
+
+    try:
+        return load_config(args.config, args.overrides)
+    except ConfigError as exc:
+        for line in exc.problems:
+            print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _scenario_or_exit(config: Any, path: str) -> Any:
+    from .scenario import load_scenario, setpoint_choices
+
+    sp = config.frames.setpoint
+    try:
+        return load_scenario(path, setpoint_choices(config.db, sp.message, sp.signal))
+    except ConfigError as exc:
+        for line in exc.problems:
+            print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _cmd_sil(args: argparse.Namespace) -> int:
+    from .sil import public, run_sil
+
+    config = load_or_exit(args)
+    scenario = _scenario_or_exit(config, args.scenario)
+    report = run_sil(config, scenario, args.out, seed=args.seed, plots=not args.no_plots)
+    print(json.dumps({k: v for k, v in public(report).items() if k in ("observer", "moves", "real_time_factor")},
+                     indent=2))
+    print(f"report: {Path(args.out) / 'report.json'}")
+    return 0
+
+
+def _print_table(report: dict[str, Any]) -> None:
+    print(f"{'move':<20} {'t_start':>8} {'settle':>8} {'overshoot':>10} {'final err':>10} {'switches':>8}")
+    print(f"{'':<20} {'[s]':>8} {'[ms]':>8} {'[mm]':>10} {'[mm]':>10} {'':>8}")
+    for m in report["moves"]:
+        settle = "-" if m["settle_time_s"] is None else f"{m['settle_time_s'] * 1e3:.0f}"
+        name = f"{m['from']} -> {m['to']}" + (" (sup.)" if m.get("superseded") else "")
+        print(f"{name:<20} {m['t_start_s']:>8.3f} {settle:>8} {m['overshoot_mm']:>10.3f} "
+              f"{m['final_error_mm']:>10.3f} {m['valve_switches']:>8d}")
+    r = report["observer"]["pressure_rmse_kpa"]
+    print(f"pressure RMSE ({report['observer']['type']}): chamber 1 {r['ch1']} kPa, chamber 2 {r['ch2']} kPa")
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .sil import run_sil
+
+    if not Path(args.config).is_file():
+        print(f"error: {args.config}: config not found (pass CONFIG explicitly)", file=sys.stderr)
+        return 2
+    config = load_or_exit(args)
+    scenario = _scenario_or_exit(config, args.scenario)
+    print(f"hil-runtime demo: {config.rig} rig, scenario {scenario.name}, SIL in virtual time "
+          f"(daemon core + simulated ECU over a python-can virtual bus)")
+    report = run_sil(config, scenario, args.out, seed=args.seed)
+    print(f"simulated {report['duration_s']:.2f} s in {report['wall_time_s']:.2f} s "
+          f"({report['real_time_factor']}x real time)\n")
+    _print_table(report)
+    out = Path(args.out)
+    print(f"\nreport: {out / 'report.json'}")
+    for p in report.get("plots", []):
+        print(f"plot:   {p}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .daemon import run_daemon
+    from .rt import StopFlag
+
+    config = load_or_exit(args)
+    out = Path(args.out) if args.out else Path(config.logging.dir) / time.strftime("run-%Y%m%d-%H%M%S")
+    stop = StopFlag()
+    stop.install()
+    try:
+        run_daemon(config, out, duration_s=args.duration, stop=stop, scenario_name=args.scenario_name)
+    except BusError as exc:
+        print(f"hil-runtime: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_supervise(args: argparse.Namespace) -> int:
+    import can
+
+    from .rt import StopFlag, open_bus
+    from .scenario import Supervisor
+    from .scheduler import RateKeeper
+
+    config = load_or_exit(args)
+    scenario = _scenario_or_exit(config, args.scenario)
+    sup = Supervisor(config, scenario)
+    stop = StopFlag()
+    stop.install()
+    try:
+        bus = open_bus(config, [])
+    except BusError as exc:
+        print(f"hil-runtime: {exc}", file=sys.stderr)
+        return 1
+    rk = RateKeeper(0.002)
+    try:
+        while not stop:
+            rk.wait()
+            t = rk.last_wakeup_s - rk.start_s
+            if t > scenario.end_s:
+                break
+            for fid, data in sup.step(t):
+                try:
+                    bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False), timeout=0)
+                except can.CanError as exc:
+                    logging.getLogger("hil_runtime.supervise").warning("send failed: %s", exc)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil-runtime", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("run", help="the control daemon on the configured bus (real time)")
+    add_config_args(p)
+    p.add_argument("--out", metavar="DIR", help="frame log, signals and report.json (default: logging.dir/run-<time>)")
+    p.add_argument("--duration", type=_positive, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--scenario-name", default=None, help="name recorded in report.json")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("sil", help="daemon core + simulated ECU in one process, virtual time")
+    add_config_args(p)
+    p.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML (steps:, end_s:)")
+    p.add_argument("--out", required=True, metavar="DIR", help="where report.json, plots and logs go")
+    p.add_argument("--seed", type=int, default=None, help="plant RNG seed (default: ecu.seed)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=_cmd_sil)
+
+    p = sub.add_parser("demo", help="the gearbox SIL scenario, with a summary table and plots")
+    add_config_args(p, optional=True)
+    p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), metavar="FILE")
+    p.add_argument("--out", default="demo-out", metavar="DIR")
+    p.add_argument("--seed", type=int, default=None)
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("supervise", help="play a scenario's setpoints on the bus (the bench supervisor node)")
+    add_config_args(p)
+    p.add_argument("--scenario", required=True, metavar="FILE")
+    p.set_defaults(func=_cmd_supervise)
+    return ap
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return v
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,637 @@
+"""Rig configuration: YAML + ``--set`` overrides -> one validated, typed :class:`Config`.
+
+Everything is checked before anything starts, and every problem is reported at
+once, one line each: ``"<file>: <dotted.key>: <reason>"`` (schema, plugin names
+and params, DBC messages and signals, plugin-declared signals, safe state, bus
+load). Sections are :mod:`hil_runtime.params` dataclasses; YAML keys carry
+their unit in the name where it is not SI (``period_ms``, ``spin_us``); the
+SI values are exposed as properties (``period_s``, ``spin_s``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+import yaml
+
+from . import codec, registry
+from .busload import BusloadError, BusloadTable, check_busload
+from .errors import CodecError, ConfigError, PluginError
+from .params import build, describe, param
+
+# --------------------------------------------------------------------------- schema
+
+
+def _valid_interfaces() -> tuple[str, ...]:
+    try:
+        return tuple(sorted(can.interfaces.VALID_INTERFACES))
+    except AttributeError:  # pragma: no cover - older python-can
+        return ()
+
+
+@dataclasses.dataclass
+class BusConfig:
+    interface: str = param("socketcan", choices=_valid_interfaces() or None, doc="python-can interface name (socketcan, virtual, udp_multicast, ...)")
+    channel: str = param("can0", doc="python-can channel (can0, vcan0, a multicast group, a virtual channel name)")
+    bitrate: int = param(1_000_000, unit="bit/s", min=10_000, max=1_000_000, doc="nominal bitrate of the classic CAN bus")
+    busload_limit: float = param(0.7, min=0.0, min_exclusive=True, max=1.0, doc="fraction of the bitrate the configured traffic may use (worst-case stuffing)")
+    receive_own_messages: bool = param(False, doc="receive the frames this node sends (python-can option)")
+    can_filters: bool = param(True, doc="install receive filters for the ids this node consumes")
+
+
+@dataclasses.dataclass
+class LoopConfig:
+    rate_hz: float = param(1000.0, unit="Hz", min=1.0, max=10_000.0, doc="control loop rate")
+    spin_us: float = param(50.0, unit="us", min=0.0, max=1000.0, doc="busy-wait this long before each deadline instead of sleeping")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def spin_s(self) -> float:
+        return self.spin_us * 1e-6
+
+
+_PERIOD_DOC = "send/expected period; default: the DBC's GenMsgCycleTime"
+_TIMEOUT_DOC = "input is stale after this many periods without a valid frame"
+
+
+@dataclasses.dataclass
+class _Frame:
+    """Resolved after load: ``period_s`` (override or DBC cycle time)."""
+
+    def __post_init__(self) -> None:
+        self.period_s: float = float("nan")
+
+    @property
+    def timeout_s(self) -> float:
+        return getattr(self, "timeout_periods", 0) * self.period_s
+
+
+@dataclasses.dataclass
+class PositionFrame(_Frame):
+    message: str = param(doc="DBC message carrying the measured position")
+    signal: str = param(doc="position signal in that message")
+    timeout_periods: int = param(10, min=1, max=1000, doc=_TIMEOUT_DOC)
+    period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
+
+
+@dataclasses.dataclass
+class CommandFrame(_Frame):
+    message: str = param(doc="DBC message carrying the valve command (its signals are the command channels)")
+    period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
+
+
+@dataclasses.dataclass
+class SetpointFrame(_Frame):
+    message: str = param(doc="DBC message carrying the setpoint (reference)")
+    signal: str = param(doc="setpoint signal in that message")
+    enable_signal: str | None = param(None, doc="signal that enables closed-loop control (1) or holds the safe state (0)")
+    timeout_periods: int = param(10, min=1, max=1000, doc=_TIMEOUT_DOC)
+    period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
+
+
+@dataclasses.dataclass
+class MonitorFrame(_Frame):
+    message: str = param(doc="DBC message this node sends for monitoring")
+    period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
+
+
+@dataclasses.dataclass
+class TruthFrames(_Frame):
+    messages: list[str] = param(default_factory=list, doc="simulation-truth messages (sim-ecu sends, the daemon records; never fed to control)")
+    period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC + " (all truth messages)")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.periods_s: dict[str, float] = {}
+
+
+@dataclasses.dataclass
+class FramesConfig:
+    position: PositionFrame = param(doc="position frame (actuator ECU -> runtime)")
+    command: CommandFrame = param(doc="valve-command frame (runtime -> actuator ECU)")
+    setpoint: SetpointFrame | None = param(None, doc="setpoint frame (bench -> runtime)")
+    status: MonitorFrame | None = param(None, doc="runtime status frame (runtime -> bench)")
+    estimate: MonitorFrame | None = param(None, doc="observer estimate frame (runtime -> bench)")
+    truth: TruthFrames | None = param(None, doc="simulation truth frames (sim-ecu -> bench), validation only")
+    max_delta_counter: int = param(1, min=1, max=14, doc="largest accepted E2E alive-counter step (1: no frame may be lost)")
+
+    def roles(self) -> dict[str, _Frame]:
+        """Configured single-message roles (name -> frame section)."""
+        out: dict[str, _Frame] = {}
+        for role in ("position", "command", "setpoint", "status", "estimate"):
+            f = getattr(self, role)
+            if f is not None:
+                out[role] = f
+        return out
+
+
+@dataclasses.dataclass
+class PluginSection:
+    type: str = param(doc="plugin name in the registry")
+    params: dict[str, Any] = param(default_factory=dict, doc="the plugin's parameters (its Params schema)")
+
+
+@dataclasses.dataclass
+class EcuConfig:
+    command_timeout_ms: float = param(20.0, unit="ms", min=0.0, min_exclusive=True, max=10_000.0, doc="sim-ecu vents both chambers when no valid command arrives for this long")
+    seed: int = param(1, min=0, doc="RNG seed of the plant (sensor noise)")
+    start_position_mm: float = param(0.0, unit="mm", doc="main piston position at start")
+
+    @property
+    def command_timeout_s(self) -> float:
+        return self.command_timeout_ms * 1e-3
+
+    @property
+    def start_position_m(self) -> float:
+        return self.start_position_mm * 1e-3
+
+
+@dataclasses.dataclass
+class LoggingConfig:
+    dir: str = param("hil-logs", doc="log directory, relative to the current directory at run time")
+    frame_format: str = param("blf", choices=("blf", "asc"), doc="frame log format (python-can writer)")
+    flush_interval_s: float = param(1.0, unit="s", min=0.0, min_exclusive=True, max=60.0, doc="a stop or crash loses at most this much log")
+    signals: bool = param(True, doc="also write internal signals (CSV) beside the frame log")
+
+
+@dataclasses.dataclass(kw_only=True)
+class TopConfig:
+    """Top-level keys (the reference's first table)."""
+
+    rig: str = param(doc="rig name (gearbox, peristaltic, dual_bench, festo)")
+    dbc: str = param(doc="DBC file, relative to the YAML file's directory or absolute")
+    bus: BusConfig = param(default_factory=BusConfig, doc="CAN bus")
+    loop: LoopConfig = param(default_factory=LoopConfig, doc="control loop")
+    frames: FramesConfig = param(doc="which DBC messages play which role")
+    safe_state: dict[str, float] = param(doc="command output in INIT / READY / SAFE / FAULT, one value per command signal (SI)")
+    observer: PluginSection = param(doc="observer plugin")
+    controller: PluginSection = param(doc="controller plugin")
+    plant: PluginSection | None = param(None, doc="plant plugin (sim-ecu and SIL only)")
+    ecu: EcuConfig = param(default_factory=EcuConfig, doc="simulated actuator ECU")
+    logging: LoggingConfig = param(default_factory=LoggingConfig, doc="frame and signal logs")
+
+
+#: section name -> schema (order = report order)
+SECTIONS: dict[str, type] = {
+    "bus": BusConfig,
+    "loop": LoopConfig,
+    "frames": FramesConfig,
+    "frames.position": PositionFrame,
+    "frames.command": CommandFrame,
+    "frames.setpoint": SetpointFrame,
+    "frames.status / frames.estimate": MonitorFrame,
+    "frames.truth": TruthFrames,
+    "observer / controller / plant": PluginSection,
+    "ecu": EcuConfig,
+    "logging": LoggingConfig,
+}
+
+PLUGIN_KINDS = ("observer", "controller", "plant")
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclasses.dataclass
+class Plugin:
+    """A selected plugin: its registry name, class, and built ``cls.Params`` instance."""
+
+    kind: str
+    type: str
+    cls: type
+    params: Any
+
+
+@dataclasses.dataclass
+class Config:
+    path: Path
+    dbc_path: Path
+    db: Any  # cantools Database
+    rig: str
+    bus: BusConfig
+    loop: LoopConfig
+    frames: FramesConfig
+    safe_state: dict[str, float]
+    observer: Plugin
+    controller: Plugin
+    plant: Plugin | None
+    ecu: EcuConfig
+    logging: LoggingConfig
+    busload: BusloadTable
+    raw: dict[str, Any]
+
+    @property
+    def command_signals(self) -> tuple[str, ...]:
+        """Command channels in DBC order (without CRC / counter)."""
+        return _command_signals(self.db.get_message_by_name(self.frames.command.message))
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def apply_override(raw: dict[str, Any], override: str) -> None:
+    """Apply one ``dotted.key=value`` override in place (value parsed as YAML).
+
+    :raises ConfigError: malformed override, or a path through a non-mapping.
+    """
+    key, sep, text = override.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not sep or not key or any(not p for p in parts):
+        raise ConfigError(f"--set {override!r}: malformed override, expected dotted.key=value (e.g. loop.rate_hz=100)")
+    try:
+        value = yaml.safe_load(text) if text.strip() else None
+    except yaml.YAMLError as exc:
+        reason = " ".join(str(exc).split())
+        raise ConfigError(f"--set {override!r}: value is not a YAML scalar or flow value: {reason}") from None
+    node: Any = raw
+    for i, part in enumerate(parts[:-1]):
+        nxt = node.get(part)
+        if nxt is None:
+            nxt = node[part] = {}
+        elif not isinstance(nxt, dict):
+            where = ".".join(parts[: i + 1])
+            raise ConfigError(f"--set {override!r}: {where} is a {type(nxt).__name__}, not a mapping")
+        node = nxt
+    node[parts[-1]] = value
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _command_signals(message: Any) -> tuple[str, ...]:
+    skip = set()
+    if codec.e2e_data_id(message) is not None:
+        skip.add(codec.CRC_SIGNAL)
+    ctr = codec.counter_signal(message)
+    if ctr is not None:
+        skip.add(ctr.name)
+    return tuple(s.name for s in message.signals if s.name not in skip)
+
+
+class _Problems:
+    def __init__(self, file: str) -> None:
+        self.file = file
+        self.lines: list[str] = []
+
+    def add(self, key: str, reason: str) -> None:
+        self.lines.append(f"{self.file}: {key}: {reason}" if key else f"{self.file}: {reason}")
+
+    def extend(self, exc: ConfigError) -> None:
+        self.lines.extend(f"{self.file}: {p}" for p in exc.problems)
+
+    def section(self, cls: type, data: Any, where: str) -> Any:
+        """Build one schema section; None (and problems recorded) if invalid."""
+        try:
+            return build(cls, data, where)
+        except ConfigError as exc:
+            self.extend(exc)
+            return None
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    file = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{file}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{file}: cannot read config: {exc}") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(f"{file}: {where}not valid YAML: {' '.join(str(problem).split())}") from None
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{file}: top level must be a mapping of sections, got {type(raw).__name__}")
+    return raw
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Read, override and validate a rig config.
+
+    :param path: the YAML file.
+    :param overrides: ``dotted.key=value`` strings (the CLI's ``--set``), applied in order.
+    :raises ConfigError: every problem found, one per line, ``"<file>: <dotted.key>: <reason>"``.
+    """
+    path = Path(path)
+    file = str(path)
+    raw = _read_yaml(path)
+    bad_overrides = []
+    for ov in overrides:
+        try:
+            apply_override(raw, ov)
+        except ConfigError as exc:
+            bad_overrides.extend(f"{file}: {p}" for p in exc.problems)
+    if bad_overrides:
+        raise ConfigError(bad_overrides)
+    return _validate(path, raw)
+
+
+def _validate(path: Path, raw: dict[str, Any]) -> Config:
+    p = _Problems(str(path))
+
+    # -- top level: unknown and required keys, then each section on its own so
+    # that one bad section does not hide the problems of the others
+    fields = {f.name: f for f in dataclasses.fields(TopConfig)}
+    for key in raw:
+        if key not in fields:
+            p.add(str(key), f"unknown key; valid keys: {', '.join(fields)}")
+    for name, f in fields.items():
+        if name not in raw and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            p.add(name, "required key is missing")
+
+    rig = raw.get("rig")
+    if "rig" in raw and not isinstance(rig, str):
+        p.add("rig", f"expected a string, got {rig!r}")
+
+    sec = {
+        "bus": p.section(BusConfig, raw.get("bus"), "bus"),
+        "loop": p.section(LoopConfig, raw.get("loop"), "loop"),
+        "ecu": p.section(EcuConfig, raw.get("ecu"), "ecu"),
+        "logging": p.section(LoggingConfig, raw.get("logging"), "logging"),
+    }
+    frames = p.section(FramesConfig, raw["frames"], "frames") if "frames" in raw else None
+
+    # -- DBC
+    db = None
+    dbc_path = None
+    if "dbc" in raw:
+        dbc = raw["dbc"]
+        if not isinstance(dbc, str) or not dbc:
+            p.add("dbc", f"expected a file path, got {dbc!r}")
+        else:
+            dbc_path = Path(dbc) if Path(dbc).is_absolute() else (path.parent / dbc)
+            dbc_path = dbc_path.resolve()
+            try:
+                db = codec.load_dbc(dbc_path)
+            except CodecError as exc:
+                p.add("dbc", str(exc))
+
+    # -- frames against the DBC
+    command_msg = None
+    if frames is not None and db is not None:
+        command_msg = _check_frames(p, frames, db)
+
+    # -- plugins
+    plugins: dict[str, Plugin | None] = {}
+    for kind in PLUGIN_KINDS:
+        if kind not in raw or (kind == "plant" and raw[kind] is None):
+            plugins[kind] = None
+            continue
+        plugins[kind] = _load_plugin(p, kind, raw[kind])
+    command_signals = _command_signals(command_msg) if command_msg is not None else None
+    if command_signals is not None:
+        for kind, attr in (("observer", "inputs"), ("controller", "outputs"), ("plant", "inputs")):
+            plug = plugins.get(kind)
+            if plug is None:
+                continue
+            declared = getattr(plug.cls, attr, None)
+            if declared is None:
+                p.add(f"{kind}.type", f"{kind} {plug.type!r} declares no {attr}")
+                continue
+            for sig in declared:
+                if sig not in command_signals:
+                    p.add(
+                        f"{kind}.type",
+                        f"{kind} {plug.type!r} {attr} signal {sig!r} is not in command message "
+                        f"{command_msg.name}; its signals: {', '.join(command_signals)}",
+                    )
+
+    # -- safe state
+    safe_state = None
+    if "safe_state" in raw:
+        safe_state = _check_safe_state(p, raw["safe_state"], command_msg, command_signals, plugins.get("controller"))
+
+    # -- bus load
+    table = None
+    if frames is not None and db is not None and sec["bus"] is not None and command_msg is not None:
+        table = _check_busload(p, frames, db, sec["bus"])
+
+    if p.lines:
+        raise ConfigError(p.lines)
+    assert dbc_path is not None and db is not None and frames is not None and table is not None
+    return Config(
+        path=path,
+        dbc_path=dbc_path,
+        db=db,
+        rig=rig,
+        bus=sec["bus"],
+        loop=sec["loop"],
+        frames=frames,
+        safe_state=safe_state,
+        observer=plugins["observer"],
+        controller=plugins["controller"],
+        plant=plugins["plant"],
+        ecu=sec["ecu"],
+        logging=sec["logging"],
+        busload=table,
+        raw=raw,
+    )
+
+
+def _check_frames(p: _Problems, frames: FramesConfig, db: Any) -> Any:
+    """Messages, signals, E2E protection and periods of every role; returns the command message."""
+    names = sorted(m.name for m in db.messages)
+    command_msg = None
+
+    def message(where: str, name: str) -> Any:
+        try:
+            return db.get_message_by_name(name)
+        except KeyError:
+            p.add(where, f"message {name!r} is not in the DBC; messages: {', '.join(names)}")
+            return None
+
+    def resolve_period(where: str, override_ms: float | None, msg: Any) -> float | None:
+        if override_ms is not None:
+            return override_ms * 1e-3
+        ps = codec.period_s(msg)
+        if ps is None:
+            p.add(f"{where}.period_ms", f"message {msg.name} has no GenMsgCycleTime in the DBC; set period_ms")
+        return ps
+
+    for role, f in frames.roles().items():
+        where = f"frames.{role}"
+        msg = message(f"{where}.message", f.message)
+        if msg is None:
+            continue
+        sigs = [s.name for s in msg.signals]
+        for key in ("signal", "enable_signal"):
+            sig = getattr(f, key, None)
+            if sig is not None and sig not in sigs:
+                p.add(f"{where}.{key}", f"signal {sig!r} is not in message {msg.name}; its signals: {', '.join(sigs)}")
+        try:
+            protected = codec.e2e_data_id(msg) is not None
+        except CodecError as exc:
+            p.add(f"{where}.message", str(exc))
+            protected = True
+        if role in ("position", "command", "setpoint") and not protected:
+            p.add(f"{where}.message", f"control-relevant message {msg.name} is not E2E protected (no {codec.E2E_ATTRIBUTE} attribute)")
+        ps = resolve_period(where, f.period_ms, msg)
+        if ps is not None:
+            f.period_s = ps
+        if role == "command":
+            command_msg = msg
+
+    if frames.truth is not None:
+        control = {f.message for r, f in frames.roles().items() if r in ("position", "setpoint")}
+        periods = []
+        for i, name in enumerate(frames.truth.messages):
+            where = f"frames.truth.messages[{i}]"
+            msg = message(where, name)
+            if msg is None:
+                continue
+            if name in control:
+                p.add(where, f"message {name} is also a control input; truth frames must never reach the controller")
+            ps = resolve_period("frames.truth", frames.truth.period_ms, msg)
+            if ps is not None:
+                frames.truth.periods_s[name] = ps
+                periods.append(ps)
+        if periods:
+            frames.truth.period_s = min(periods)
+    return command_msg
+
+
+def _load_plugin(p: _Problems, kind: str, data: Any) -> Plugin | None:
+    section = p.section(PluginSection, data, kind)
+    if section is None:
+        return None
+    try:
+        cls = registry.resolve(kind, section.type)
+    except PluginError as exc:
+        p.add(f"{kind}.type", str(exc))
+        return None
+    schema = getattr(cls, "Params", None)
+    if schema is None or not dataclasses.is_dataclass(schema):
+        p.add(f"{kind}.type", f"{kind} {section.type!r} has no Params schema dataclass")
+        return None
+    params = p.section(schema, section.params, f"{kind}.params")
+    if params is None:
+        return None
+    return Plugin(kind=kind, type=section.type, cls=cls, params=params)
+
+
+def _check_safe_state(
+    p: _Problems, data: Any, command_msg: Any, command_signals: tuple[str, ...] | None, controller: Plugin | None
+) -> dict[str, float] | None:
+    if not isinstance(data, Mapping):
+        p.add("safe_state", f"expected a mapping of command signal -> value, got {type(data).__name__} {data!r}")
+        return None
+    out: dict[str, float] = {}
+    discrete = bool(getattr(controller.cls, "discrete", False)) if controller is not None else None
+    limits: dict[str, tuple[float, float]] = {}
+    if controller is not None:
+        outs = tuple(getattr(controller.cls, "outputs", ()) or ())
+        lo = tuple(getattr(controller.cls, "output_min", ()) or ())
+        hi = tuple(getattr(controller.cls, "output_max", ()) or ())
+        if len(lo) == len(outs) == len(hi):
+            limits = {n: (a, b) for n, a, b in zip(outs, lo, hi)}
+    sigs = {s.name: s for s in command_msg.signals} if command_msg is not None else {}
+    for key, value in data.items():
+        where = f"safe_state.{key}"
+        if command_signals is not None and key not in command_signals:
+            p.add(where, f"{key!r} is not a command signal of {command_msg.name}; command signals: {', '.join(command_signals)}")
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            p.add(where, f"expected a number, got {value!r}")
+            continue
+        value = float(value)
+        if discrete and value not in (0.0, 1.0):
+            p.add(where, f"{value:g} is not 0 or 1 (controller {controller.type!r} has discrete on/off outputs)")
+            continue
+        if key in limits and not limits[key][0] <= value <= limits[key][1]:
+            lo, hi = limits[key]
+            p.add(where, f"{value:g} is outside the controller's output range [{lo:g}, {hi:g}]")
+            continue
+        if key in sigs:
+            s = sigs[key]
+            factor = codec.signal_unit_factor(command_msg, s)
+            lo = s.minimum * factor if s.minimum is not None else None
+            hi = s.maximum * factor if s.maximum is not None else None
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                p.add(where, f"{value:g} is outside the DBC range [{lo:g}, {hi:g}] of {command_msg.name}.{key}")
+                continue
+        out[key] = value
+    if command_signals is not None:
+        for sig in command_signals:
+            if sig not in data:
+                p.add(f"safe_state.{sig}", "required key is missing (every command signal needs a safe value)")
+    return out
+
+
+def _check_busload(p: _Problems, frames: FramesConfig, db: Any, bus: BusConfig) -> BusloadTable | None:
+    periods: dict[str, float] = {}
+    for f in frames.roles().values():
+        if f.period_s == f.period_s:  # resolved (not NaN)
+            periods[f.message] = f.period_s
+    if frames.truth is not None:
+        periods.update(frames.truth.periods_s)
+    try:
+        _, table = check_busload(db, periods, bus.bitrate, bus.busload_limit)
+    except BusloadError as exc:
+        p.add("bus.busload_limit", str(exc))
+        return None
+    except (KeyError, ValueError) as exc:  # already reported by the frame checks
+        return None
+    return table
+
+
+# --------------------------------------------------------------------------- reference
+
+
+def _md(text: Any) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def config_reference() -> str:
+    """Markdown tables of every section's keys (name, type, default, unit, doc)."""
+    out = ["# Configuration reference", ""]
+    tables = [("top level", TopConfig), *SECTIONS.items()]
+    for title, cls in tables:
+        out.append(f"## `{title}`" if title != "top level" else "## top level")
+        out.append("")
+        out.append("| key | type | default | unit | description |")
+        out.append("|---|---|---|---|---|")
+        for name, tp, default, unit, doc in describe(cls):
+            if default is None:
+                d = "null"
+            elif isinstance(default, bool):
+                d = str(default).lower()
+            else:
+                d = default
+            if dataclasses.is_dataclass(default):
+                d = "(see below)"
+            out.append(f"| `{name}` | {_md(tp)} | {_md(d)} | {_md(unit)} | {_md(doc)} |")
+        out.append("")
+    out.append("Plugin `params` are documented per plugin (each plugin's `Params` schema).")
+    return "\n".join(out) + "\n"
+
+
+__all__ = [
+    "Config",
+    "Plugin",
+    "load_config",
+    "apply_override",
+    "config_reference",
+    "BusConfig",
+    "LoopConfig",
+    "FramesConfig",
+    "PositionFrame",
+    "CommandFrame",
+    "SetpointFrame",
+    "MonitorFrame",
+    "TruthFrames",
+    "PluginSection",
+    "EcuConfig",
+    "LoggingConfig",
+]

@@ -1,0 +1,191 @@
+"""Observer-based shift controller for the floating-piston gearbox actuator (seed 000's future work).
+
+The valves are on/off, so the controller chooses, every tick, one of three
+valve patterns per move (see docs/gearbox-model.md for the statics):
+
+* **drive**: push towards the target as hard as the valves allow;
+* **brake**: the pattern whose net force opposes the motion;
+* **hold**: the pattern that keeps the target (Low: ch2 supplied; High: ch1
+  supplied; Neutral: both supplied, the floating piston's pneumatic detent).
+
+The decision uses the observer's velocity and chamber-pressure estimates: the
+net force the estimated pressures produce gives the present acceleration, and
+the motion is predicted over the valve's dead time (a command changes nothing
+for that long). The predicted velocity is compared with a braking profile
+``v_ref = sqrt(2 a_brake |distance|)``, capped at ``max_speed``: above the
+profile the controller brakes, below it drives. Close to the target with a low
+velocity it holds. A new request while a move is under way simply replaces the
+target; the same law then takes the piston from wherever it is.
+
+Hysteresis on the drive/brake decision (``switch_margin``) keeps the solenoids
+from chattering at the tick rate; ``min_dwell_s`` bounds the switching rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..observers.base import Estimate
+from ..params import param
+from ..physics import P_ATM
+from .base import Controller
+
+LOW, NEUTRAL, HIGH = 0, 1, 2
+GEAR_NAMES = {LOW: "Low", NEUTRAL: "Neutral", HIGH: "High"}
+
+# valve patterns (Solenoid1, Solenoid2): 1 = chamber to supply, 0 = to exhaust
+_PUSH_UP = (1.0, 0.0)  # towards +x (High)
+_PUSH_DOWN = (0.0, 1.0)  # towards -x (Low)
+_BOTH = (1.0, 1.0)  # neutral detent / brake
+_CONTACT_BAND_M = 1e-4  # within this of Neutral the MP counts as touching the FP shoulder
+
+
+@dataclass
+class GearboxShiftParams:
+    low_position_m: float = param(-0.012, unit="m", max=0.0, doc="Low gear position (the Low end stop)")
+    neutral_position_m: float = param(0.0, unit="m", doc="Neutral position (floating piston shoulder)")
+    high_position_m: float = param(0.012, unit="m", min=0.0, doc="High gear position (the High end stop)")
+    hold_window_m: float = param(0.0004, unit="m", min=0.0, max=0.005,
+                                 doc="within this distance of the target and below hold_speed: hold pattern")
+    hold_speed_m_s: float = param(0.05, unit="m/s", min=0.0, doc="speed below which a near-target piston is held")
+    max_speed_m_s: float = param(0.6, unit="m/s", min=0.01, doc="cap of the approach-speed profile")
+    brake_decel_m_s2: float = param(60.0, unit="m/s^2", min_exclusive=True, min=0.0,
+                                    doc="deceleration the braking profile assumes (well below what braking can give)")
+    end_approach_speed_m_s: float = param(0.15, unit="m/s", min=0.0,
+                                          doc="speed allowed when reaching an end stop (no slamming)")
+    valve_dead_time_s: float = param(0.004, unit="s", min=0.0, max=0.05,
+                                     doc="solenoid dead time the prediction covers (control-model value)")
+    switch_margin_m_s: float = param(0.02, unit="m/s", min=0.0, doc="hysteresis of the drive/brake decision")
+    min_dwell_s: float = param(0.002, unit="s", min=0.0, max=0.05, doc="minimum time between valve changes")
+    # control-model quantities for the force balance (same values as the observer's model)
+    area_ch1_m2: float = param(2.4e-3, unit="m^2", min_exclusive=True, min=0.0, doc="main piston area, chamber 1")
+    area_ch2_m2: float = param(1.6e-3, unit="m^2", min_exclusive=True, min=0.0, doc="main piston area, chamber 2")
+    area_fp_m2: float = param(1.4e-3, unit="m^2", min_exclusive=True, min=0.0, doc="floating piston area")
+    supply_pressure_pa: float = param(9.5e5, unit="Pa", min_exclusive=True, min=P_ATM, doc="supply pressure, absolute")
+    mass_mp_kg: float = param(1.5, unit="kg", min_exclusive=True, min=0.0, doc="main piston moving mass")
+    mass_fp_kg: float = param(0.25, unit="kg", min_exclusive=True, min=0.0, doc="floating piston mass")
+    viscous_n_s_m: float = param(150.0, unit="N s/m", min=0.0, doc="viscous friction of the control model")
+
+    def __post_init__(self) -> None:
+        if not self.low_position_m < self.neutral_position_m < self.high_position_m:
+            raise ValueError("low_position_m < neutral_position_m < high_position_m is required")
+
+
+class GearboxShiftController(Controller):
+    Params = GearboxShiftParams
+    outputs = ("Solenoid1", "Solenoid2")
+    output_min = (0.0, 0.0)
+    output_max = (1.0, 1.0)
+    discrete = True
+
+    def __init__(self, params: GearboxShiftParams, dt_s: float) -> None:
+        super().__init__(params, dt_s)
+        p = params
+        self._targets = (p.low_position_m, p.neutral_position_m, p.high_position_m)
+        self._fp_force = (p.supply_pressure_pa - P_ATM) * p.area_fp_m2
+        self._rod = P_ATM * (p.area_ch1_m2 - p.area_ch2_m2)
+        self._mode = "hold"  # hold | drive | brake (for tests and telemetry)
+        self._since_change_s = math.inf
+        self._gear = NEUTRAL
+
+    def _reset(self, reference: float, estimate: Estimate) -> None:
+        self._mode = "hold"
+        self._since_change_s = math.inf
+        self._gear = self._gear_of(reference)
+        self._apply(self._hold_pattern(self._gear), self.command)
+
+    @staticmethod
+    def _gear_of(reference: float) -> int:
+        g = int(round(reference)) if math.isfinite(reference) else NEUTRAL
+        return g if g in (LOW, NEUTRAL, HIGH) else NEUTRAL
+
+    @staticmethod
+    def _hold_pattern(gear: int) -> tuple[float, float]:
+        return _PUSH_DOWN if gear == LOW else _PUSH_UP if gear == HIGH else _BOTH
+
+    def target_position(self, reference: float) -> float:
+        return self._targets[self._gear_of(reference)]
+
+    def acceleration(self, estimate: Estimate, pattern_force: float = 0.0) -> float:
+        """Present acceleration (m/s^2) implied by the estimated pressures (control model)."""
+        p = self.params
+        x, v = estimate.position_m, estimate.velocity_m_s
+        f = (float(estimate.pressures_pa[0]) * p.area_ch1_m2 - float(estimate.pressures_pa[1]) * p.area_ch2_m2
+             - self._rod - p.viscous_n_s_m * v)
+        m = p.mass_mp_kg
+        if x > p.neutral_position_m:
+            f -= self._fp_force  # the floating piston rides on the main piston
+            m += p.mass_fp_kg
+        elif x > p.neutral_position_m - _CONTACT_BAND_M and f > 0.0:
+            # at the FP shoulder, pushing up: the FP (on its shoulder) takes up to its force
+            f = f - self._fp_force if f > self._fp_force else 0.0
+        return f / m
+
+    def _apply(self, pattern: tuple[float, float], out: np.ndarray) -> None:
+        out[0], out[1] = pattern
+
+    def _step(self, reference: float, estimate: Estimate, dt_s: float, out: np.ndarray) -> None:
+        p = self.params
+        gear = self._gear_of(reference)
+        self._gear = gear
+        target = self._targets[gear]
+        x, v = estimate.position_m, estimate.velocity_m_s
+        self._since_change_s += dt_s
+        err = target - x
+        direction = 1.0 if err > 0.0 else -1.0
+
+        # predict over the valve dead time: what we command now acts only after it
+        a = self.acceleration(estimate)
+        tau = p.valve_dead_time_s
+        v_pred = v + a * tau
+        x_pred = x + v * tau + 0.5 * a * tau * tau
+        dist_pred = (target - x_pred) * direction  # > 0: still ahead
+
+        if abs(err) <= p.hold_window_m and abs(v) <= p.hold_speed_m_s:
+            mode = "hold"
+        else:
+            end_stop = gear != NEUTRAL
+            v_floor = p.end_approach_speed_m_s if end_stop else 0.0
+            if dist_pred <= 0.0:
+                v_ref = v_floor if end_stop else 0.0
+            else:
+                v_ref = min(p.max_speed_m_s, math.sqrt(2.0 * p.brake_decel_m_s2 * dist_pred) + v_floor)
+            speed_ahead = v_pred * direction  # speed towards the target
+            margin = p.switch_margin_m_s
+            if self._mode == "drive":
+                mode = "brake" if speed_ahead > v_ref + margin else "drive"
+            elif self._mode == "brake":
+                mode = "drive" if speed_ahead < v_ref - margin else "brake"
+            else:
+                mode = "drive" if speed_ahead < v_ref else "brake"
+            if abs(err) <= p.hold_window_m and mode == "brake" and not end_stop:
+                mode = "hold"  # the neutral detent brakes by itself inside the window
+
+        if mode != self._mode:
+            if self._since_change_s < p.min_dwell_s and self._mode != "hold":
+                mode = self._mode  # respect the dwell time, except to leave hold
+            else:
+                self._since_change_s = 0.0
+        self._mode = mode
+
+        if mode == "hold":
+            self._apply(self._hold_pattern(gear), out)
+        elif mode == "drive":
+            self._apply(_PUSH_UP if direction > 0 else _PUSH_DOWN, out)
+        else:  # brake: the pattern whose force opposes the motion at this position
+            moving_up = direction > 0
+            if moving_up:
+                # towards High (x > 0, FP engaged): both supplied gives (A1-A2)p - F_fp < 0;
+                # towards Neutral from Low (x < 0): only the reverse pattern decelerates
+                self._apply(_BOTH if x > p.neutral_position_m else _PUSH_DOWN, out)
+            else:
+                # towards Low (x < 0): both supplied gives +(A1-A2)p > 0;
+                # towards Neutral from High (x > 0): both supplied still accelerates -> reverse
+                self._apply(_BOTH if x < p.neutral_position_m else _PUSH_UP, out)
+
+    @property
+    def mode(self) -> str:
+        return self._mode

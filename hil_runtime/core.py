@@ -1,0 +1,283 @@
+"""The daemon core: rx -> observer -> controller -> safety -> tx, one tick at a time.
+
+No I/O, no clock: the shell (real-time daemon or SIL runner) passes the tick time
+and the raw frames received since the last tick, and sends what ``tx()`` returns.
+The same object therefore runs on a wall clock over SocketCAN and in virtual time
+over python-can's ``virtual`` bus.
+
+States (reported in the status frame):
+
+* INIT: no valid position frame yet; safe output.
+* READY: position fresh, observer running; safe output; waiting for an enabled,
+  fresh setpoint.
+* ACTIVE: the controller drives the valves.
+* SAFE: stale or invalid input while ACTIVE (or before), or a controller fault;
+  safe output. Leaving SAFE needs fresh inputs *and* a re-enable: the setpoint's
+  enable bit seen at 0 after entering SAFE, then at 1 (DESIGN §8).
+* FAULT: the observer failed (non-finite estimate); safe output until reset.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from .codec import RejectCounters, RxRouter, TxFrame
+from .controllers.base import Controller, ControllerFault
+from .observers.base import Observer
+
+
+class State(enum.IntEnum):
+    INIT = 0
+    READY = 1
+    ACTIVE = 2
+    SAFE = 3
+    FAULT = 4
+
+
+class StateChange:
+    __slots__ = ("t_s", "from_state", "to_state", "reason")
+
+    def __init__(self, t_s: float, from_state: State, to_state: State, reason: str) -> None:
+        self.t_s = t_s
+        self.from_state = from_state
+        self.to_state = to_state
+        self.reason = reason
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"t_s": round(self.t_s, 6), "from": self.from_state.name, "to": self.to_state.name, "reason": self.reason}
+
+
+_SAT8 = 255
+
+
+class RuntimeCore:
+    """One control daemon, minus the I/O.
+
+    :param config: a loaded :class:`hil_runtime.config.Config`.
+    :param observer: the observer plugin instance.
+    :param controller: the controller plugin instance.
+    """
+
+    def __init__(self, config: Any, observer: Observer, controller: Controller) -> None:
+        self.config = config
+        self.observer = observer
+        self.controller = controller
+        frames = config.frames
+        db = config.db
+        self.dt_s = 1.0 / config.loop.rate_hz
+
+        self.pos_msg = frames.position.message
+        self.pos_signal = frames.position.signal
+        self.sp_msg = frames.setpoint.message
+        self.sp_signal = frames.setpoint.signal
+        self.en_signal = frames.setpoint.enable_signal
+        truth_names = tuple(frames.truth.messages)
+        self.router = RxRouter(db, [self.pos_msg, self.sp_msg], monitor_names=truth_names,
+                               max_delta_counter=frames.max_delta_counter)
+        self.counters: RejectCounters = self.router.counters
+        self.pos_timeout_s = frames.position.timeout_periods * frames.position.period_s
+        self.sp_timeout_s = frames.setpoint.timeout_periods * frames.setpoint.period_s
+
+        self.tx_cmd = TxFrame(db, frames.command.message)
+        self.tx_status = TxFrame(db, frames.status.message)
+        self.tx_est = TxFrame(db, frames.estimate.message)
+        self.status_every = max(1, round(frames.status.period_s / self.dt_s))
+        self.est_every = max(1, round(frames.estimate.period_s / self.dt_s))
+
+        self.outputs = controller.outputs
+        self.safe_command = np.array([float(config.safe_state[name]) for name in self.outputs])
+        self.command = self.safe_command.copy()
+        self._cmd_values = {name: 0.0 for name in self.outputs}
+        self._status_values: dict[str, float] = {}
+        self._est_values: dict[str, float] = {}
+        self.truth_sink = None  # callable(t_s, message_name, values) for validation recording
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        self.state = State.INIT
+        self.state_changes: list[StateChange] = []
+        self.tick = 0
+        self.t_s = 0.0
+        self.pos_last_s = -math.inf
+        self.sp_last_s = -math.inf
+        self.z: float | None = None  # fresh measurement this tick
+        self.position_m = math.nan  # last valid measured position
+        self.sensor_fault = False
+        self.setpoint = math.nan
+        self.enable = False
+        self.rearm_needed = False
+        self.rx_ok = 0
+        self.tx_count = 0
+        self.stale_events = 0
+        self.observer_started = False
+        self.command[:] = self.safe_command
+        self.pos_fresh = False
+        self.sp_fresh = False
+
+    def _goto(self, new: State, reason: str) -> None:
+        if new is self.state:
+            return
+        self.state_changes.append(StateChange(self.t_s, self.state, new, reason))
+        if new in (State.SAFE, State.FAULT):
+            self.rearm_needed = True
+        self.state = new
+
+    # ------------------------------------------------------------------ stages
+    def rx(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> None:
+        """Decode and check the frames received since the last tick."""
+        self.t_s = t_s
+        self.z = None
+        for arbitration_id, data, is_extended in frames:
+            rxf = self.router.receive(arbitration_id, data, is_extended)
+            if rxf is None:
+                continue
+            self.rx_ok += 1
+            name = rxf.name
+            if rxf.monitor_only:
+                if self.truth_sink is not None:
+                    self.truth_sink(t_s, name, rxf.values)
+                continue
+            values = rxf.values
+            if name == self.pos_msg:
+                if values.get("SensorStatus", 0.0) != 0.0:
+                    self.sensor_fault = True  # ECU says the reading is not usable
+                    continue
+                self.sensor_fault = False
+                self.z = values[self.pos_signal]
+                self.position_m = self.z
+                self.pos_last_s = t_s
+            elif name == self.sp_msg:
+                self.setpoint = values[self.sp_signal]
+                self.enable = values[self.en_signal] >= 0.5 if self.en_signal else True
+                self.sp_last_s = t_s
+                if self.rearm_needed and not self.enable:
+                    self.rearm_needed = False
+
+    def observe(self) -> None:
+        """Run the observer (predict every tick, update on a fresh measurement)."""
+        if not self.observer_started:
+            if self.z is None:
+                return
+            self.observer.reset(self.z)
+            self.observer_started = True
+        try:
+            self.observer.step(self.command, self.z, self.dt_s)
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+            self._observer_failed(f"observer error: {exc}")
+            return
+        est = self.observer.estimate
+        if not (math.isfinite(est.position_m) and math.isfinite(est.velocity_m_s)
+                and math.isfinite(float(est.pressures_pa[0])) and math.isfinite(float(est.pressures_pa[-1]))):
+            self._observer_failed("observer estimate not finite")
+
+    def _observer_failed(self, reason: str) -> None:
+        self._goto(State.FAULT, reason)
+        self.observer_started = False  # restart from the next valid measurement
+
+    def control(self) -> None:
+        """Freshness and state machine, then the controller or the safe output."""
+        t = self.t_s
+        pos_fresh = (t - self.pos_last_s) <= self.pos_timeout_s + 1e-9
+        sp_fresh = (t - self.sp_last_s) <= self.sp_timeout_s + 1e-9
+        if self.pos_fresh and not pos_fresh:
+            self.stale_events += 1
+        if self.sp_fresh and not sp_fresh:
+            self.stale_events += 1
+        self.pos_fresh, self.sp_fresh = pos_fresh, sp_fresh
+        s = self.state
+        if s is State.INIT:
+            if self.observer_started:
+                self._goto(State.READY, "first valid position")
+        elif s is State.ACTIVE:
+            if not pos_fresh:
+                self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
+            elif not sp_fresh:
+                self._goto(State.SAFE, "setpoint stale")
+            elif not self.enable:
+                self._goto(State.READY, "disabled by setpoint")
+        elif s in (State.SAFE, State.FAULT):
+            if self.observer_started and pos_fresh and sp_fresh and not self.rearm_needed:
+                self._goto(State.READY, "inputs fresh, re-armed")
+        if self.state is State.READY and pos_fresh and sp_fresh and self.enable and not self.rearm_needed \
+                and self.observer_started:
+            self.controller.reset(self.setpoint, self.observer.estimate)
+            self._goto(State.ACTIVE, "enabled")
+        if self.state is State.ACTIVE:
+            try:
+                cmd = self.controller.step(self.setpoint, self.observer.estimate, self.dt_s)
+            except ControllerFault as exc:
+                self._goto(State.SAFE, f"controller fault: {exc}")
+            else:
+                self.command[:] = cmd
+                return
+        self.command[:] = self.safe_command
+
+    def tx(self) -> list[tuple[int, bytes]]:
+        """Frames to send this tick: command always, status and estimate at their rates."""
+        out = []
+        for i, name in enumerate(self.outputs):
+            self._cmd_values[name] = float(self.command[i])
+        out.append((self.tx_cmd.frame_id, self.tx_cmd.encode(self._cmd_values)))
+        if self.tick % self.status_every == 0:
+            out.append((self.tx_status.frame_id, self.tx_status.encode(self.status_values())))
+        if self.tick % self.est_every == 0 and self.observer_started:
+            out.append((self.tx_est.frame_id, self.tx_est.encode(self.estimate_values())))
+        self.tick += 1
+        self.tx_count += len(out)
+        return out
+
+    def step(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> list[tuple[int, bytes]]:
+        self.rx(t_s, frames)
+        self.observe()
+        self.control()
+        return self.tx()
+
+    # ------------------------------------------------------------------ frames
+    missed_ticks = 0  # set by the shell (the core has no clock)
+    logging_degraded = False
+
+    def status_values(self) -> dict[str, float]:
+        c = self.counters
+        v = self._status_values
+        v["State"] = int(self.state)
+        sp = self.setpoint
+        v["TargetGear"] = int(sp) if (self.state is State.ACTIVE and math.isfinite(sp)) else 3
+        v["PositionFresh"] = int(self.pos_fresh)
+        v["SetpointFresh"] = int(self.sp_fresh)
+        v["LoggingDegraded"] = int(self.logging_degraded)
+        v["RejectedCrc"] = min(c.crc, _SAT8)
+        v["RejectedCounter"] = min(c.counter, _SAT8)
+        v["RejectedLength"] = min(c.length, _SAT8)
+        v["RejectedRange"] = min(c.range, _SAT8)
+        v["RejectedUnknown"] = min(c.unknown, _SAT8)
+        v["MissedTicks"] = min(self.missed_ticks, _SAT8)
+        return v
+
+    def estimate_values(self) -> dict[str, float]:
+        est = self.observer.estimate
+        v = self._est_values
+        v["EstPressure1"] = _clip(float(est.pressures_pa[0]), 0.0, 1.3e6)
+        v["EstPressure2"] = _clip(float(est.pressures_pa[1]), 0.0, 1.3e6)
+        v["EstVelocity"] = _clip(est.velocity_m_s, -3.2, 3.2)
+        v["EstPosition"] = _clip(est.position_m, -0.03, 0.03)
+        return v
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "rx": self.rx_ok + self.counters.total,
+            "tx": self.tx_count,
+            "rejected": self.counters.as_dict(),
+            "stale_events": self.stale_events,
+        }
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    if v != v:  # NaN
+        return 0.0
+    return lo if v < lo else hi if v > hi else v

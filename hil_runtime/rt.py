@@ -1,0 +1,81 @@
+"""Shell helpers shared by the real-time programs: opening the bus, draining it, stopping on signals."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Iterable
+from typing import Any
+
+import can
+
+from .errors import BusError
+
+log = logging.getLogger(__name__)
+
+
+def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
+    """Open the configured python-can bus, with receive filters for the consumed messages.
+
+    With ``bus.can_filters: true`` the filters are installed in the kernel on
+    SocketCAN (frames with other IDs never reach Python); other interfaces filter
+    in python-can.
+    """
+    b = config.bus
+    kwargs: dict[str, Any] = {
+        "interface": b.interface,
+        "channel": b.channel,
+        "receive_own_messages": b.receive_own_messages,
+    }
+    if b.interface not in ("virtual", "udp_multicast"):
+        kwargs["bitrate"] = b.bitrate
+    names = list(consumed)
+    if b.can_filters and names:
+        kwargs["can_filters"] = [
+            {"can_id": config.db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
+            for n in names
+        ]
+    try:
+        return can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise BusError(f"cannot open bus {b.interface}:{b.channel}: {exc}") from exc
+
+
+def drain(bus: can.BusABC, out: list, msgs: list | None = None) -> list:
+    """Every frame waiting on the bus now (non-blocking), as (id, data, is_extended)."""
+    out.clear()
+    if msgs is not None:
+        msgs.clear()
+    while True:
+        try:
+            msg = bus.recv(timeout=0)
+        except can.CanError as exc:
+            log.warning("receive error: %s", exc)
+            return out
+        if msg is None:
+            return out
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        out.append((msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
+        if msgs is not None:
+            msgs.append(msg)
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM; the loop checks it once per tick."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signum: int | None = None
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.signum = signum
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()

@@ -1,0 +1,154 @@
+"""Software in the loop, in virtual time (``hil-runtime sil``).
+
+The daemon core, the sim-ecu core and the bench supervisor run in one process
+on a simulated clock; every frame is still encoded, sent through python-can's
+``virtual`` bus, received and decoded, exactly as on a real bus. Deterministic
+for a given seed (the plant's RNG is the only randomness), and much faster than
+real time because nobody waits for a deadline.
+
+Order within tick k (t = k * dt): the ECU applies the commands it received,
+integrates the plant over the last period and sends the position (and, at their
+rate, truth) of time t; the supervisor sends the setpoint when due; the daemon
+core receives all of it, steps, and sends the command that the plant then holds
+over [t, t + dt].
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from sim_ecu.ecu import EcuCore
+
+from .core import RuntimeCore
+from .framelog import FrameLog
+from .recorder import Recorder, build_report
+from .scenario import Scenario, Supervisor, setpoint_choices
+
+
+def build_plugins(config: Any, seed: int | None = None):
+    """Instantiate observer, controller and plant from a loaded config."""
+    dt = 1.0 / config.loop.rate_hz
+    observer = config.observer.cls(config.observer.params, dt)
+    controller = config.controller.cls(config.controller.params, dt)
+    rng = np.random.default_rng(config.ecu.seed if seed is None else seed)
+    plant = config.plant.cls(config.plant.params, rng)
+    return observer, controller, plant
+
+
+def gear_names(config: Any) -> dict[int, str]:
+    sp = config.frames.setpoint
+    return {v: k for k, v in setpoint_choices(config.db, sp.message, sp.signal).items()}
+
+
+def _drain(bus: can.BusABC, out: list) -> list:
+    out.clear()
+    while True:
+        msg = bus.recv(timeout=0)
+        if msg is None:
+            return out
+        out.append((msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
+
+
+def _send(bus: can.BusABC, frames: list[tuple[int, bytes]], t_s: float) -> None:
+    for fid, data in frames:
+        bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t_s))
+
+
+def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed: int | None = None,
+            plots: bool = True, log_frames: bool = True) -> dict[str, Any]:
+    """Run one scenario in virtual time; write report.json (and plots, frame log) to out_dir."""
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    observer, controller, plant = build_plugins(config, seed)
+    core = RuntimeCore(config, observer, controller)
+    ecu = EcuCore(config, plant, period_s=1.0 / config.loop.rate_hz)
+    sup = Supervisor(config, scenario)
+    rec = Recorder(capacity_ticks=int(scenario.end_s * config.loop.rate_hz) + 16)
+    core.truth_sink = rec.truth_sink
+
+    channel = f"sil-{uuid.uuid4().hex}"
+    kw = dict(interface="virtual", channel=channel, preserve_timestamps=True)
+    ecu_bus = can.Bus(**kw)
+    hil_bus = can.Bus(**kw)
+    bench_bus = can.Bus(**kw)
+    log_bus = can.Bus(**kw) if (out is not None and log_frames) else None
+    flog = FrameLog(out, config.logging.frame_format, threaded=False) if log_bus is not None else None
+
+    dt = 1.0 / config.loop.rate_hz
+    n_ticks = int(round(scenario.end_s / dt)) + 1
+    buf_ecu: list = []
+    buf_hil: list = []
+    perf = time.perf_counter
+    wall0 = perf()
+    try:
+        for k in range(n_ticks):
+            t = k * dt
+            _send(ecu_bus, ecu.step(t, _drain(ecu_bus, buf_ecu)), t)
+            _send(bench_bus, sup.step(t), t)
+            t0 = perf()
+            frames = _drain(hil_bus, buf_hil)
+            core.rx(t, frames)
+            t1 = perf()
+            core.observe()
+            t2 = perf()
+            core.control()
+            t3 = perf()
+            tx = core.tx()
+            _send(hil_bus, tx, t)
+            t4 = perf()
+            rec.record(core, 0.0, (t4 - t0) * 1e6, ((t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, (t4 - t3) * 1e6))
+            if log_bus is not None:
+                while True:
+                    msg = log_bus.recv(timeout=0)
+                    if msg is None:
+                        break
+                    flog.frame(msg)
+    finally:
+        wall = perf() - wall0
+        for b in (ecu_bus, hil_bus, bench_bus, log_bus):
+            if b is not None:
+                b.shutdown()
+        if flog is not None:
+            flog.close()
+
+    arrays = rec.arrays()
+    names = gear_names(config)
+    report = build_report(
+        rig=config.rig, scenario=scenario.name, duration_s=n_ticks * dt, rate_hz=config.loop.rate_hz,
+        core=core, arrays=arrays, missed=0, observer_type=config.observer.type,
+        target_of=controller.target_position, name_of=lambda v: names.get(int(v), str(v)),
+        extra={
+            "mode": "sil",
+            "seed": config.ecu.seed if seed is None else seed,
+            "wall_time_s": round(wall, 4),
+            "real_time_factor": round((n_ticks * dt) / wall, 2) if wall > 0 else None,
+            "ecu": {"commands_ok": ecu.commands_ok, "command_timeouts": ecu.timeouts,
+                    "rejected": ecu.counters.as_dict()},
+        },
+    )
+    if out is not None:
+        (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        np.savez_compressed(out / "signals.npz", **arrays)
+        if plots:
+            from .plots import plot_run
+
+            report["plots"] = [str(p) for p in plot_run(arrays, report, out, config)]
+            (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    report["_arrays"] = arrays  # in-memory only (tests)
+    return report
+
+
+def public(report: dict[str, Any]) -> dict[str, Any]:
+    """The report without in-memory extras."""
+    r = copy.copy(report)
+    r.pop("_arrays", None)
+    return r

@@ -1,0 +1,118 @@
+"""The simulated actuator ECU core: commands in, plant integration, position and truth out.
+
+No I/O, no clock (like the daemon core): ``step(t_s, frames)`` takes the frames
+received since the last tick and returns the frames to send. The real-time
+``sim-ecu`` process and the SIL runner both drive this same object.
+
+Per tick: (1) accept valid valve commands (E2E-checked; rejected ones counted,
+never applied); vent every chamber when no valid command arrived for
+``ecu.command_timeout_ms``; (2) advance the plant by one ECU period with the
+command held; (3) send the position frame (sensor model: delay, quantization,
+noise) and, at their own rate, the simulation-truth frames.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from hil_runtime.codec import RxRouter, TxFrame
+
+from .plants.base import Plant
+
+# truth frame signal -> (attribute path) for the gearbox DBC; other rigs add theirs
+TRUTH_SIGNALS: dict[str, tuple[str, int | str]] = {
+    "TruePressure1": ("pressures_pa", 0),
+    "TruePressure2": ("pressures_pa", 1),
+    "TrueTemperature1": ("temperatures_k", 0),
+    "TrueTemperature2": ("temperatures_k", 1),
+    "TruePosition": ("position_m", -1),
+    "TrueVelocity": ("velocity_m_s", -1),
+    "FloatingPistonPosition": ("extra", "fp_position_m"),
+    "ControlPressure": ("extra", "control_pressure_pa"),
+}
+
+
+class EcuCore:
+    """:param config: loaded Config; :param plant: the plant plugin instance."""
+
+    def __init__(self, config: Any, plant: Plant, period_s: float | None = None) -> None:
+        self.config = config
+        self.plant = plant
+        frames = config.frames
+        db = config.db
+        self.period_s = float(period_s if period_s is not None else frames.position.period_s)
+        self.cmd_msg = frames.command.message
+        self.router = RxRouter(db, [self.cmd_msg], max_delta_counter=frames.max_delta_counter)
+        self.counters = self.router.counters
+        self.inputs = plant.inputs
+        self.u = np.zeros(len(self.inputs))
+        self.vent = np.zeros(len(self.inputs))
+        self.timeout_s = config.ecu.command_timeout_ms * 1e-3
+        self.tx_pos = TxFrame(db, frames.position.message)
+        self.pos_signal = frames.position.signal
+        self.tx_truth = [TxFrame(db, name) for name in frames.truth.messages]
+        self.truth_every = max(1, round(frames.truth.period_s / self.period_s))
+        self.pos_every = max(1, round(frames.position.period_s / self.period_s))
+        self._pos_values = {self.pos_signal: 0.0, "SensorStatus": 0.0}
+        self._truth_values = [{s.name: 0.0 for s in db.get_message_by_name(f.name).signals
+                               if s.name in TRUTH_SIGNALS} for f in self.tx_truth]
+        self.reset()
+
+    def reset(self) -> None:
+        start = self.config.ecu.start_position_mm * 1e-3
+        self.plant.reset(start)
+        self.tick = 0
+        self.last_cmd_s = -math.inf
+        self.vented = True
+        self.commands_ok = 0
+        self.u[:] = 0.0
+        self.timeouts = 0
+
+    def rx(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> None:
+        for arbitration_id, data, is_extended in frames:
+            rxf = self.router.receive(arbitration_id, data, is_extended)
+            if rxf is None or rxf.name != self.cmd_msg:
+                continue
+            values = rxf.values
+            for i, name in enumerate(self.inputs):
+                self.u[i] = values[name]
+            self.last_cmd_s = t_s
+            self.commands_ok += 1
+        stale = (t_s - self.last_cmd_s) > self.timeout_s + 1e-9
+        if stale and not self.vented:
+            self.timeouts += 1
+        self.vented = stale
+
+    def step(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> list[tuple[int, bytes]]:
+        self.rx(t_s, frames)
+        self.plant.advance(self.period_s, self.vent if self.vented else self.u)
+        out = []
+        if self.tick % self.pos_every == 0:
+            self._pos_values[self.pos_signal] = self.plant.measure()
+            out.append((self.tx_pos.frame_id, self.tx_pos.encode(self._pos_values)))
+        if self.tick % self.truth_every == 0:
+            for txf, values in zip(self.tx_truth, self._truth_values):
+                self._fill_truth(values)
+                out.append((txf.frame_id, txf.encode(values)))
+        self.tick += 1
+        return out
+
+    def _fill_truth(self, values: dict[str, float]) -> None:
+        truth = self.plant.truth
+        for name in values:
+            attr, idx = TRUTH_SIGNALS[name]
+            if attr == "extra":
+                v = float(truth.extra.get(idx, 0.0))
+            elif idx == -1:
+                v = float(getattr(truth, attr))
+            else:
+                v = float(getattr(truth, attr)[idx])
+            values[name] = v
+        # keep encoded values inside the DBC ranges (truth is telemetry, never control)
+        for name in ("TruePressure1", "TruePressure2", "ControlPressure"):
+            if name in values:
+                values[name] = min(max(values[name], 0.0), 1.3e6)

@@ -1,0 +1,51 @@
+"""``sim-ecu``: the plant as a separate real-time process on the bus."""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any
+
+import can
+import numpy as np
+
+from hil_runtime.rt import StopFlag, drain, open_bus
+from hil_runtime.scheduler import RateKeeper
+
+from .ecu import EcuCore
+
+log = logging.getLogger("sim_ecu")
+
+
+def run_ecu(config: Any, *, duration_s: float | None = None, stop: StopFlag | None = None,
+            seed: int | None = None) -> dict[str, Any]:
+    rng = np.random.default_rng(config.ecu.seed if seed is None else seed)
+    plant = config.plant.cls(config.plant.params, rng)
+    ecu = EcuCore(config, plant)
+    stop = stop or StopFlag()
+    bus = open_bus(config, [config.frames.command.message])
+    rk = RateKeeper(ecu.period_s, spin_s=config.loop.spin_us * 1e-6)
+    frames: list = []
+    tx_errors = 0
+    log.info("sim-ecu: %s plant on %s:%s, period %.3f ms", config.plant.type, config.bus.interface,
+             config.bus.channel, ecu.period_s * 1e3)
+    try:
+        while not stop:
+            rk.wait()
+            t = rk.last_wakeup_s - rk.start_s
+            if duration_s is not None and t >= duration_s:
+                break
+            for fid, data in ecu.step(t, drain(bus, frames)):
+                try:
+                    bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
+                                         timestamp=time.time()), timeout=0)
+                except can.CanError as exc:
+                    tx_errors += 1
+                    if tx_errors == 1:
+                        log.warning("send failed: %s", exc)
+    finally:
+        bus.shutdown()
+    summary = {"ticks": ecu.tick, "missed": rk.missed, "commands_ok": ecu.commands_ok,
+               "command_timeouts": ecu.timeouts, "rejected": ecu.counters.as_dict(), "tx_errors": tx_errors}
+    log.info("sim-ecu stopped: %s", summary)
+    return summary

@@ -1,0 +1,4 @@
+rig: gearbox
+bus:
+  interface: virtual
+    channel: oops

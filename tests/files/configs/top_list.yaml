@@ -1,0 +1,2 @@
+- rig: gearbox
+- dbc: gearbox.dbc
