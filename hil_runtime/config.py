@@ -116,9 +116,9 @@ class TruthFrames(_Frame):
 class FramesConfig:
     position: PositionFrame = param(doc="position frame (actuator ECU -> runtime)")
     command: CommandFrame = param(doc="valve-command frame (runtime -> actuator ECU)")
-    setpoint: SetpointFrame | None = param(None, doc="setpoint frame (bench -> runtime)")
-    status: MonitorFrame | None = param(None, doc="runtime status frame (runtime -> bench)")
-    estimate: MonitorFrame | None = param(None, doc="observer estimate frame (runtime -> bench)")
+    setpoint: SetpointFrame = param(doc="setpoint frame (bench -> runtime)")
+    status: MonitorFrame = param(doc="runtime status frame (runtime -> bench)")
+    estimate: MonitorFrame = param(doc="observer estimate frame (runtime -> bench)")
     truth: TruthFrames | None = param(None, doc="simulation truth frames (sim-ecu -> bench), validation only")
     max_delta_counter: int = param(1, min=1, max=14, doc="largest accepted E2E alive-counter step (1: no frame may be lost)")
 
@@ -382,6 +382,10 @@ def _validate(path: Path, raw: dict[str, Any]) -> Config:
     command_msg = None
     if frames is not None and db is not None:
         command_msg = _check_frames(p, frames, db)
+        loop = sec.get("loop")
+        if loop is not None and frames.command.period_ms is None:
+            # one command per control tick, whatever the DBC's nominal cycle time says
+            frames.command.period_s = loop.period_s
 
     # -- plugins
     plugins: dict[str, Plugin | None] = {}
@@ -581,7 +585,7 @@ def _check_busload(p: _Problems, frames: FramesConfig, db: Any, bus: BusConfig) 
     except BusloadError as exc:
         p.add("bus.busload_limit", str(exc))
         return None
-    except (KeyError, ValueError) as exc:  # already reported by the frame checks
+    except (KeyError, ValueError):  # already reported by the frame checks
         return None
     return table
 
