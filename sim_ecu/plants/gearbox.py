@@ -41,8 +41,9 @@ Model
 * **Integration**: fixed step ``integration_step_s`` (an ``advance`` of ``dt_s`` takes
   ``ceil(dt_s / step)`` equal substeps). Semi-implicit (symplectic) Euler for the
   mechanics, viscous friction implicit, explicit Euler for the chamber mass and energy
-  with the ``p dV`` work taken from the actual volume change of the step, so the
-  piston-air coupling is the symplectic pair. The stiffest pneumatic mode (laminar
+  with the ``p dV`` work taken from the actual volume change of the step (integrated
+  along the isentrope to second order, ``p dV (1 - kappa dV / 2V)``), so the piston-air
+  coupling is the symplectic pair and an isolated adiabatic chamber keeps ``p V^kappa``. The stiffest pneumatic mode (laminar
   linearisation of the orifice at equilibrium in the dead volume, time constant
   about 0.3 ms) and the stiffest mechanical one (air spring plus mass, about
   800 rad/s) are both well resolved by the default 50 us step; the contacts are
@@ -82,9 +83,9 @@ class GearboxPlantParams:
     configs/snippets/plant_gearbox.yaml."""
 
     # --- geometry -------------------------------------------------------------------
-    x_low: float = param(-0.012, unit="m", max=0.0, min_exclusive=False,
+    x_low: float = param(-0.012, unit="m", min=-0.2, max=0.0,
                          doc="MP Low end stop; docs/gearbox-model.md default -12 mm (24 mm total stroke, typical AMT shift rail)")
-    x_high: float = param(0.012, unit="m", min=0.0, min_exclusive=True,
+    x_high: float = param(0.012, unit="m", min=0.0, max=0.2, min_exclusive=True,
                           doc="MP High end stop (also the FP's upper limit); docs/gearbox-model.md default +12 mm")
     area_1: float = param(2.4e-3, unit="m^2", min=0.0, min_exclusive=True,
                           doc="MP area of chamber 1 (Low side, pushes +x); about a 55 mm bore (issue value)")
@@ -118,8 +119,10 @@ class GearboxPlantParams:
                         doc="ISO 6358 sonic conductance chamber->exhaust, slightly larger exhaust path (issue value); 0 isolates")
     b_valve: float = param(0.3, unit="1", min=0.0, max=0.999,
                            doc="ISO 6358 critical pressure ratio of the valve paths; 0.3 typical of solenoid valves (issue value)")
-    c_feed: float = param(0.5e-9, unit="m^3/(s Pa)", min=0.0,
-                          doc="conductance of the control chamber's fixed restriction to supply, about a 0.7 mm orifice (issue value); 0 isolates")
+    c_feed: float = param(1.0e-9, unit="m^3/(s Pa)", min=0.0,
+                          doc="conductance of the control chamber's fixed restriction to supply, about a 0.9 mm orifice; the issue's 0.5e-9 "
+                              "made every move into or out of High take ~170-180 ms (air spring bleeding through it), 1e-9 gives "
+                              "100-120 ms, inside the 40-150 ms full-stroke sanity window; 0 isolates")
     b_feed: float = param(0.3, unit="1", min=0.0, max=0.999,
                           doc="critical pressure ratio of the control chamber restriction; same as the valves for want of data")
     valve_dead_on_s: float = param(4e-3, unit="s", min=0.0, max=0.1,
@@ -156,8 +159,10 @@ class GearboxPlantParams:
                                     doc="Newton restitution at the end stops and the FP shoulder (metal on metal with an air cushion); issue value")
     restitution_contact: float = param(0.3, unit="1", min=0.0, max=1.0,
                                        doc="Newton restitution of MP-FP impacts; taken equal to the end stops for want of data")
-    rest_velocity_m_s: float = param(0.01, unit="m/s", min=0.0,
-                                     doc="impacts slower than this are fully inelastic (no bounce), avoids Zeno chatter")
+    rest_velocity_m_s: float = param(0.05, unit="m/s", min=0.0,
+                                     doc="impacts slower than this (approach speed at the start of the step) are fully inelastic: "
+                                         "must exceed the velocity a pressure force adds in one step (~1000 m/s^2 x 50 us), "
+                                         "else micro-bounces chatter at the stops; a 0.05 m/s bounce would rise < 1 um anyway")
     # --- position sensor -------------------------------------------------------------
     sensor_delay_s: float = param(0.5e-3, unit="s", min=0.0, max=0.1,
                                   doc="position sensor delay (filtering, ADC and ECU sampling); issue value 0.5 ms")
@@ -297,8 +302,15 @@ class GearboxPlant(Plant):
     def advance(self, dt_s: float, u: Sequence[float]) -> None:
         u1 = float(u[0])
         u2 = float(u[1])
-        u1 = 0.0 if u1 < 0.0 else (1.0 if u1 > 1.0 else u1)
-        u2 = 0.0 if u2 < 0.0 else (1.0 if u2 > 1.0 else u2)
+        # clamp to [0, 1]; NaN counts as de-energised (vent, the safe state)
+        if not u1 >= 0.0:
+            u1 = 0.0
+        elif u1 > 1.0:
+            u1 = 1.0
+        if not u2 >= 0.0:
+            u2 = 0.0
+        elif u2 > 1.0:
+            u2 = 1.0
         if u1 != self._cmd[0]:
             self._schedule(0, u1)
         if u2 != self._cmd[1]:
@@ -355,6 +367,7 @@ class GearboxPlant(Plant):
         ha2h = p.ha_2 * h
         hach = p.ha_c * h
         k1 = _KAPPA - 1.0
+        hk = 0.5 * _KAPPA  # p dV along the isentrope to 2nd order
         cp = _CP
         inv_cv = 1.0 / _CV
         cp_tsup = cp * tsup
@@ -515,44 +528,49 @@ class GearboxPlant(Plant):
                     vc1 = 0.0
                 vm1 = vc1
                 vf1 = vc1
+                coupled = True
                 xn = x + h * vc1
                 xfn = xn if xf - x <= 0.0 else xf + h * vc1
             else:
+                coupled = False
                 xn = x + h * vm1
                 xfn = xf + h * vf1
             # ---------------- impacts (events within the step, penetration mirrored)
             if xn > xfn:
                 d = xn - xfn
                 rel = vm1 - vf1
-                e = e_c if rel > v_rest else 0.0
+                e = e_c if v - vf > v_rest else 0.0  # approach speed at step start
                 j = (1.0 + e)
                 vm1 -= j * frac_mf * rel
                 vf1 += j * frac_mm * rel
                 xn -= j * frac_mf * d
                 xfn += j * frac_mm * d
             if xn < xlo:
-                if vm1 < -v_rest:
+                if v < -v_rest:
                     xn = xlo + e_s * (xlo - xn)
                     vm1 = -e_s * vm1
                 else:
                     xn = xlo
                     vm1 = 0.0
             elif xn > xhi:
-                if vm1 > v_rest:
+                if v > v_rest:
                     xn = xhi - e_s * (xn - xhi)
                     vm1 = -e_s * vm1
                 else:
                     xn = xhi
                     vm1 = 0.0
             if xfn < 0.0:
-                if vf1 < -v_rest:
+                if vf < -v_rest:
                     xfn = -e_s * xfn
                     vf1 = -e_s * vf1
                 else:
                     xfn = 0.0
                     vf1 = 0.0
+                    if coupled:  # slow pair lands on the shoulder: the MP stops with it
+                        xn = 0.0
+                        vm1 = 0.0
             elif xfn > xhi:
-                if vf1 > v_rest:
+                if vf > v_rest:
                     xfn = xhi - e_s * (xfn - xhi)
                     vf1 = -e_s * vf1
                 else:
@@ -583,7 +601,8 @@ class GearboxPlant(Plant):
                 dm -= q
                 dh -= cp * T1 * q if q > 0.0 else cp_tamb * q
             m1 += h * dm
-            u1s += h * dh + ha1h * (tamb - T1) - p1 * (nvol1 - vol1)
+            dv = nvol1 - vol1
+            u1s += h * dh + ha1h * (tamb - T1) - p1 * dv * (1.0 - hk * dv / vol1)
             # chamber 2
             dm = 0.0
             dh = 0.0
@@ -596,11 +615,13 @@ class GearboxPlant(Plant):
                 dm -= q
                 dh -= cp * T2 * q if q > 0.0 else cp_tamb * q
             m2 += h * dm
-            u2s += h * dh + ha2h * (tamb - T2) - p2 * (nvol2 - vol2)
+            dv = nvol2 - vol2
+            u2s += h * dh + ha2h * (tamb - T2) - p2 * dv * (1.0 - hk * dv / vol2)
             # control chamber: fixed restriction to supply
             q = flow(psup, tsup, pc, Tc, cfeed, bfeed)
             mc += h * q
-            ucs += h * (cp_tsup * q if q > 0.0 else cp * Tc * q) + hach * (tamb - Tc) - pc * (nvolc - volc)
+            dv = nvolc - volc
+            ucs += h * (cp_tsup * q if q > 0.0 else cp * Tc * q) + hach * (tamb - Tc) - pc * dv * (1.0 - hk * dv / volc)
 
             x = xn
             v = vm1
