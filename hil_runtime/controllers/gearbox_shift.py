@@ -1,24 +1,24 @@
 """Observer-based shift controller for the floating-piston gearbox actuator (seed 000's future work).
 
-The valves are on/off, so the controller chooses, every tick, one of three
-valve patterns per move (see docs/gearbox-model.md for the statics):
+The valves are on/off, so each move is a short sequence of valve patterns
+(see docs/gearbox-model.md for the statics):
 
-* **drive**: push towards the target as hard as the valves allow;
-* **brake**: the pattern whose net force opposes the motion;
+* **drive**: push towards the target;
+* **brake**: the pattern whose net force opposes the motion at this position;
 * **hold**: the pattern that keeps the target (Low: ch2 supplied; High: ch1
   supplied; Neutral: both supplied, the floating piston's pneumatic detent).
 
-The decision uses the observer's velocity and chamber-pressure estimates: the
-net force the estimated pressures produce gives the present acceleration, and
-the motion is predicted over the valve's dead time (a command changes nothing
-for that long). The predicted velocity is compared with a braking profile
-``v_ref = sqrt(2 a_brake |distance|)``, capped at ``max_speed``: above the
-profile the controller brakes, below it drives. Close to the target with a low
-velocity it holds. A new request while a move is under way simply replaces the
-target; the same law then takes the piston from wherever it is.
-
-Hysteresis on the drive/brake decision (``switch_margin``) keeps the solenoids
-from chattering at the tick rate; ``min_dwell_s`` bounds the switching rate.
+A move is drive -> brake -> hold, each switch decided once, as a test-bench
+engineer would time it by hand. The decision uses the observer's estimates:
+the net force that the *estimated chamber pressures* produce gives the present
+acceleration, and the motion is predicted over the valve dead time (what is
+commanded now acts only after it). Drive switches to brake when the predicted
+stopping distance, at the assumed braking deceleration, reaches the predicted
+remaining distance; brake switches to hold when the predicted speed has come
+down to the allowed arrival speed (low at an end stop: no slamming; about zero
+at Neutral: no overshoot). A held piston that stalls outside the window is
+driven again. A new request while a move is under way starts a new move from
+wherever the piston is.
 """
 
 from __future__ import annotations
@@ -51,15 +51,18 @@ class GearboxShiftParams:
     hold_window_m: float = param(0.0004, unit="m", min=0.0, max=0.005,
                                  doc="within this distance of the target and below hold_speed: hold pattern")
     hold_speed_m_s: float = param(0.05, unit="m/s", min=0.0, doc="speed below which a near-target piston is held")
-    max_speed_m_s: float = param(0.6, unit="m/s", min=0.01, doc="cap of the approach-speed profile")
-    brake_decel_m_s2: float = param(60.0, unit="m/s^2", min_exclusive=True, min=0.0,
-                                    doc="deceleration the braking profile assumes (well below what braking can give)")
+    release_window_m: float = param(0.001, unit="m", min=0.0, max=0.01,
+                                    doc="a held piston is driven again only when it leaves this window (hysteresis)")
+    start_speed_m_s: float = param(0.05, unit="m/s", min=0.0,
+                                   doc="below this speed towards the target the piston is driven (no braking from rest)")
+    brake_decel_m_s2: float = param(150.0, unit="m/s^2", min_exclusive=True, min=0.0,
+                                    doc="mean deceleration a brake pattern gives once it acts (pressure build-up included)")
     end_approach_speed_m_s: float = param(0.15, unit="m/s", min=0.0,
                                           doc="speed allowed when reaching an end stop (no slamming)")
     valve_dead_time_s: float = param(0.004, unit="s", min=0.0, max=0.05,
                                      doc="solenoid dead time the prediction covers (control-model value)")
-    switch_margin_m_s: float = param(0.02, unit="m/s", min=0.0, doc="hysteresis of the drive/brake decision")
-    min_dwell_s: float = param(0.002, unit="s", min=0.0, max=0.05, doc="minimum time between valve changes")
+    stall_retry_s: float = param(0.02, unit="s", min=0.0, max=1.0,
+                                 doc="a held piston at rest outside release_window_m for this long is driven again")
     # control-model quantities for the force balance (same values as the observer's model)
     area_ch1_m2: float = param(2.4e-3, unit="m^2", min_exclusive=True, min=0.0, doc="main piston area, chamber 1")
     area_ch2_m2: float = param(1.6e-3, unit="m^2", min_exclusive=True, min=0.0, doc="main piston area, chamber 2")
@@ -88,12 +91,12 @@ class GearboxShiftController(Controller):
         self._fp_force = (p.supply_pressure_pa - P_ATM) * p.area_fp_m2
         self._rod = P_ATM * (p.area_ch1_m2 - p.area_ch2_m2)
         self._mode = "hold"  # hold | drive | brake (for tests and telemetry)
-        self._since_change_s = math.inf
+        self._stall_s = 0.0
         self._gear = NEUTRAL
 
     def _reset(self, reference: float, estimate: Estimate) -> None:
         self._mode = "hold"
-        self._since_change_s = math.inf
+        self._stall_s = 0.0
         self._gear = self._gear_of(reference)
         self._apply(self._hold_pattern(self._gear), self.command)
 
@@ -130,61 +133,61 @@ class GearboxShiftController(Controller):
     def _step(self, reference: float, estimate: Estimate, dt_s: float, out: np.ndarray) -> None:
         p = self.params
         gear = self._gear_of(reference)
-        self._gear = gear
         target = self._targets[gear]
         x, v = estimate.position_m, estimate.velocity_m_s
-        self._since_change_s += dt_s
         err = target - x
         direction = 1.0 if err > 0.0 else -1.0
+        end_stop = gear != NEUTRAL
+        v_end = p.end_approach_speed_m_s if end_stop else p.hold_speed_m_s
 
-        # predict over the valve dead time: what we command now acts only after it
+        # where the piston will be when a command given now takes effect (one dead time)
         a = self.acceleration(estimate)
         tau = p.valve_dead_time_s
-        v_pred = v + a * tau
-        x_pred = x + v * tau + 0.5 * a * tau * tau
-        dist_pred = (target - x_pred) * direction  # > 0: still ahead
+        speed_tau = (v + a * tau) * direction  # speed towards the target
+        dist_tau = (target - (x + v * tau + 0.5 * a * tau * tau)) * direction
+        stop_dist = max(0.0, speed_tau * speed_tau - v_end * v_end) / (2.0 * p.brake_decel_m_s2)
 
-        if abs(err) <= p.hold_window_m and abs(v) <= p.hold_speed_m_s:
-            mode = "hold"
-        else:
-            end_stop = gear != NEUTRAL
-            v_floor = p.end_approach_speed_m_s if end_stop else 0.0
-            if dist_pred <= 0.0:
-                v_ref = v_floor if end_stop else 0.0
+        if gear != self._gear:  # a new request, possibly mid-move: start a new move from here
+            self._gear = gear
+            self._stall_s = 0.0
+            near = abs(err) <= p.hold_window_m and abs(v) <= p.hold_speed_m_s
+            self._set_mode("hold" if near else "drive")
+        mode = self._mode
+        if mode == "drive":
+            if speed_tau > v_end and stop_dist >= dist_tau:
+                mode = "brake"  # braking now just stops the piston at the target
+            elif dist_tau <= 0.0:
+                mode = "hold"
+        elif mode == "brake":
+            if speed_tau <= v_end or dist_tau <= 0.0:
+                mode = "hold"
+        else:  # hold: the pattern that keeps the gear; retry if the piston stalled outside the window
+            if abs(err) > p.release_window_m and abs(v) < p.start_speed_m_s:
+                self._stall_s += dt_s
+                if self._stall_s >= p.stall_retry_s:
+                    mode = "drive"
             else:
-                v_ref = min(p.max_speed_m_s, math.sqrt(2.0 * p.brake_decel_m_s2 * dist_pred) + v_floor)
-            speed_ahead = v_pred * direction  # speed towards the target
-            margin = p.switch_margin_m_s
-            if self._mode == "drive":
-                mode = "brake" if speed_ahead > v_ref + margin else "drive"
-            elif self._mode == "brake":
-                mode = "drive" if speed_ahead < v_ref - margin else "brake"
-            else:
-                mode = "drive" if speed_ahead < v_ref else "brake"
-            if abs(err) <= p.hold_window_m and mode == "brake" and not end_stop:
-                mode = "hold"  # the neutral detent brakes by itself inside the window
-
+                self._stall_s = 0.0
         if mode != self._mode:
-            if self._since_change_s < p.min_dwell_s and self._mode != "hold":
-                mode = self._mode  # respect the dwell time, except to leave hold
-            else:
-                self._since_change_s = 0.0
-        self._mode = mode
+            self._set_mode(mode)
 
         if mode == "hold":
             self._apply(self._hold_pattern(gear), out)
         elif mode == "drive":
             self._apply(_PUSH_UP if direction > 0 else _PUSH_DOWN, out)
         else:  # brake: the pattern whose force opposes the motion at this position
-            moving_up = direction > 0
-            if moving_up:
+            if direction > 0:
                 # towards High (x > 0, FP engaged): both supplied gives (A1-A2)p - F_fp < 0;
-                # towards Neutral from Low (x < 0): only the reverse pattern decelerates
+                # towards Neutral from Low (x < 0): only the reverse push decelerates
                 self._apply(_BOTH if x > p.neutral_position_m else _PUSH_DOWN, out)
             else:
                 # towards Low (x < 0): both supplied gives +(A1-A2)p > 0;
-                # towards Neutral from High (x > 0): both supplied still accelerates -> reverse
+                # towards Neutral from High (x > 0): both supplied still accelerates: reverse push
                 self._apply(_BOTH if x < p.neutral_position_m else _PUSH_UP, out)
+
+    def _set_mode(self, mode: str) -> None:
+        self._mode = mode
+        self._stall_s = 0.0
 
     @property
     def mode(self) -> str:

@@ -50,67 +50,94 @@ def test_drives_towards_a_far_target_from_rest():
     assert tuple(c2.step(LOW, e, 0.001)) == (0, 1)
 
 
+def moving(start_gear, gear, x_mm, **est_kw):
+    """A controller in the drive phase of a move start_gear -> gear, then one step at the given estimate."""
+    c = ctrl()
+    x0 = {LOW: -12.0, NEUTRAL: 0.0, HIGH: 12.0}[start_gear]
+    # the pressures that hold the start gear
+    p1, p2 = {LOW: (P_ATM, P_SUP), NEUTRAL: (P_SUP, P_SUP), HIGH: (P_SUP, P_ATM)}[start_gear]
+    c.reset(start_gear, est(x0, p1=p1, p2=p2))
+    c.step(gear, est(x0, p1=p1, p2=p2), 0.001)
+    assert c.mode == "drive"
+    out = c.step(gear, est(x_mm, **est_kw), 0.001)
+    return c, tuple(out)
+
+
+def test_keeps_driving_while_the_stopping_distance_is_short():
+    c, out = moving(NEUTRAL, HIGH, 3.0, v=0.3, p1=P_SUP, p2=6.0e5)
+    assert c.mode == "drive" and out == (1, 0)
+
+
 def test_brakes_when_too_fast_for_the_remaining_distance_to_high():
-    c = ctrl(min_dwell_s=0.0)
-    c.reset(HIGH, est(5.0))
-    # 1.5 m/s with 2 mm to go: far above the braking profile
-    out = c.step(HIGH, est(10.0, v=1.5, p1=P_SUP, p2=P_ATM), 0.001)
+    c, out = moving(NEUTRAL, HIGH, 10.0, v=1.5, p1=P_SUP, p2=P_ATM)
     assert c.mode == "brake"
     # at x > 0 towards High, both supplied opposes the motion (FP force > (A1-A2) p)
-    assert tuple(out) == (1, 1)
+    assert out == (1, 1)
+
+
+def test_brake_pattern_towards_low_is_both_supplied():
+    c, out = moving(NEUTRAL, LOW, -10.0, v=-1.5, p1=P_ATM, p2=P_SUP)
+    assert c.mode == "brake" and out == (1, 1)
 
 
 def test_brake_pattern_towards_neutral_from_low_is_the_reverse_push():
-    c = ctrl(min_dwell_s=0.0)
-    c.reset(NEUTRAL, est(-12.0))
-    out = c.step(NEUTRAL, est(-2.0, v=1.2, p1=P_SUP, p2=P_ATM), 0.001)
-    assert c.mode == "brake"
-    assert tuple(out) == (0, 1)
+    c, out = moving(LOW, NEUTRAL, -9.0, v=1.2, p1=5e5, p2=3e5)
+    assert c.mode == "brake" and out == (0, 1)
 
 
 def test_brake_pattern_towards_neutral_from_high_is_the_reverse_push():
-    c = ctrl(min_dwell_s=0.0)
-    c.reset(NEUTRAL, est(12.0))
-    out = c.step(NEUTRAL, est(2.0, v=-1.2, p1=P_ATM, p2=P_SUP), 0.001)
+    c, out = moving(HIGH, NEUTRAL, 2.0, v=-1.2, p1=P_ATM, p2=P_SUP)
+    assert c.mode == "brake" and out == (1, 0)
+
+
+def test_brake_ends_in_hold_once_the_predicted_speed_is_low():
+    c, _ = moving(LOW, NEUTRAL, -9.0, v=1.2, p1=5e5, p2=3e5)
     assert c.mode == "brake"
-    assert tuple(out) == (1, 0)
+    # slowed down, pressures balanced: the neutral detent takes over
+    out = c.step(NEUTRAL, est(-0.3, v=0.01, p1=6e5, p2=6e5), 0.001)
+    assert c.mode == "hold" and tuple(out) == (1, 1)
 
 
-def test_a_new_request_mid_move_retargets_at_once():
-    c = ctrl(min_dwell_s=0.0)
-    c.reset(HIGH, est(0.0))
-    e = est(3.0, v=0.3, p1=P_SUP, p2=6.0e5)  # moderate net force
-    assert tuple(c.step(HIGH, e, 0.001)) == (1, 0)
-    # request Low while moving up: drive down
-    assert tuple(c.step(LOW, e, 0.001)) == (0, 1)
+def test_a_new_request_mid_move_starts_a_new_move():
+    c, out = moving(NEUTRAL, HIGH, 3.0, v=0.3, p1=P_SUP, p2=6.0e5)
+    assert out == (1, 0)
+    # request Low while moving up: drive down at once
+    assert tuple(c.step(LOW, est(3.5, v=0.3, p1=P_SUP, p2=6.0e5), 0.001)) == (0, 1)
+    assert c.mode == "drive"
     assert math.isclose(c.target_position(LOW), -0.012)
 
 
 def test_prediction_uses_the_estimated_pressures():
     """Same position and speed; only the pressure estimate differs, and so does the decision."""
-    kw = dict(min_dwell_s=0.0, brake_decel_m_s2=60.0, max_speed_m_s=0.6)
-    # towards Low from Neutral at 0.45 m/s, 6 mm to go: near the profile edge
-    a = ctrl(**kw)
-    a.reset(LOW, est(-6.0))
-    a.step(LOW, est(-6.0, v=-0.45, p1=P_ATM, p2=P_ATM), 0.001)  # no force: coasts
-    b = ctrl(**kw)
-    b.reset(LOW, est(-6.0))
-    b.step(LOW, est(-6.0, v=-0.45, p1=P_ATM, p2=P_SUP), 0.001)  # full push: accelerating hard
+    # towards Low from Neutral at 0.6 m/s, 4 mm to go
+    a, _ = moving(NEUTRAL, LOW, -8.0, v=-0.6, p1=P_SUP, p2=P_SUP)  # pressures balanced: decelerating
+    b, _ = moving(NEUTRAL, LOW, -8.0, v=-0.6, p1=P_ATM, p2=P_SUP)  # full push: accelerating hard
     assert a.mode == "drive"
     assert b.mode == "brake"
 
 
-def test_dwell_time_limits_switching_rate():
-    c = ctrl(min_dwell_s=0.005, switch_margin_m_s=0.0)
-    c.reset(HIGH, est(0.0))
-    c.step(HIGH, est(0.0), 0.001)  # drive
-    assert c.mode == "drive"
-    # immediately too fast: wants to brake, but the dwell holds the drive pattern
-    c.step(HIGH, est(10.0, v=1.5, p2=P_ATM), 0.001)
-    assert c.mode == "drive"
+def test_a_stalled_piston_outside_the_window_is_driven_again():
+    c = ctrl(stall_retry_s=0.01)
+    c.reset(NEUTRAL, est(0.0))
+    c.step(NEUTRAL, est(0.0), 0.001)
+    assert c.mode == "hold"
+    stuck = est(-2.0, p1=P_ATM, p2=P_ATM)  # 2 mm off, at rest, nothing pushing it
     for _ in range(5):
-        c.step(HIGH, est(10.0, v=1.5, p2=P_ATM), 0.001)
-    assert c.mode == "brake"
+        c.step(NEUTRAL, stuck, 0.001)
+    assert c.mode == "hold"
+    for _ in range(10):
+        out = c.step(NEUTRAL, stuck, 0.001)
+    assert c.mode == "drive" and tuple(out) == (1, 0)
+
+
+def test_hold_is_not_left_for_noise_inside_the_release_window():
+    c = ctrl()
+    c.reset(HIGH, est(12.0))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        out = c.step(HIGH, est(12.0 - abs(rng.normal(0, 0.3)), v=rng.normal(0, 0.02)), 0.001)
+        assert tuple(out) == (1, 0)
+    assert c.mode == "hold"
 
 
 def test_unknown_reference_falls_back_to_neutral():

@@ -1,0 +1,183 @@
+# hil-runtime: the gearbox rig (seed 000, Szabo et al., "State estimation of an
+# electro-pneumatic gearbox actuator"): a heavy-truck AMT shift cylinder with a main
+# piston, a floating piston and three chambers, two 3/2 solenoid valves, 9.5 bar supply,
+# a position sensor only. Structure: docs/gearbox-model.md.
+#
+# One file for the whole rig: the daemon (hil-runtime run) reads bus/loop/frames/
+# safe_state/observer/controller/logging; sim-ecu reads bus/frames/plant/ecu; SIL reads
+# all of it. Every command takes --set dotted.key=value overrides.
+# Units: SI unless the key says otherwise (_ms, _us, _mm); the code converts at load.
+# Floats with an exponent need a dot and a signed exponent (9.5e+5, not 9.5e5): YAML 1.1
+# reads 9.5e5 as a string, and the loader rejects it ("expected a number").
+rig: gearbox                      # selects nothing by itself; names logs and reports
+dbc: ../dbc/gearbox.dbc           # relative to this YAML file's directory (configs/)
+
+bus:
+  interface: socketcan            # bench default: kernel SocketCAN; tests use --set bus.interface=virtual / udp_multicast
+  channel: can0                   # bench interface; vcan0 in the VM tier
+  bitrate: 1000000                # bit/s; a dedicated bench bus at 1 Mbit/s: two 1 kHz E2E frames (DLC 2 and 4)
+                                  # plus 100 Hz monitoring need ~22 % worst case; at 250 kbit/s (J1939) ~91 %: refused
+  busload_limit: 0.7              # fraction of the bitrate; worst-case stuffing, leaves headroom for error frames and retries
+  receive_own_messages: false     # the daemon does not need its own commands back (the frame log records what it sends)
+  can_filters: true               # kernel filters for the consumed ids: no wake-ups for other traffic at 1 kHz
+
+loop:
+  rate_hz: 1000.0                 # Hz; seed 000 Table 1: the EKF still tracks at a 1 ms sample time, the linear KF fails N->L
+  spin_us: 50.0                   # us; sleep until 50 us before each deadline, then busy-wait (DESIGN §7: p99 jitter <= 50 us)
+
+frames:
+  # Control inputs: E2E profile 2 (CRC + alive counter), checked before use.
+  position: {message: ActuatorPosition, signal: Position, timeout_periods: 10}   # 1 ms (DBC); stale after 10 ms -> SAFE
+  command:  {message: ValveCommand}                                              # 1 ms (DBC): one command per control tick
+  setpoint: {message: GearRequest, signal: Gear, enable_signal: Enable, timeout_periods: 10}  # 20 ms (DBC); stale after 200 ms
+  # Monitoring (runtime -> bench) at 100 Hz: enough to watch a ~100 ms shift, cheap on the bus.
+  status:   {message: RuntimeStatus}
+  estimate: {message: ObserverEstimate}
+  # Simulation truth (sim-ecu -> bench) at 100 Hz: recorded for validation, never fed to the controller.
+  truth:    {messages: [SimTruthPressure, SimTruthMotion]}
+  # each role may override the DBC cycle time with period_ms: <float>
+  max_delta_counter: 1            # a lost control frame is rejected (then the counter resyncs); 1 kHz leaves no room for gaps
+
+safe_state: {Solenoid1: 0, Solenoid2: 0}   # both chambers vented: no pressure force drives the main piston (INIT/READY/SAFE/FAULT)
+
+ecu:
+  command_timeout_ms: 20.0        # ms; sim-ecu vents both chambers after 20 missed 1 ms commands (like a real ECU's watchdog)
+  seed: 1                         # RNG seed of the plant's sensor noise: same seed, same run
+  start_position_mm: 0.0          # mm; start in Neutral (x = 0; Low < 0 < High)
+
+logging:
+  dir: hil-logs                   # relative to the current directory at run time
+  frame_format: blf               # blf (compact, opens in CANalyzer / python-can) | asc (text)
+  flush_interval_s: 1.0           # s; a stop or crash loses at most this much log
+  signals: true                   # also write internal signals (estimates, commands, states) as CSV beside the frame log
+
+# Observer section for the gearbox rig (hil_runtime.observers.ekf:GearboxEKF).
+# Units are SI (the params schema converts nothing). Control-model values are
+# DELIBERATELY 10-15 % off the plant's (sim_ecu) nominal values: never estimate
+# with the exact truth model (DESIGN.md §4); Q below is tuned to be robust to it.
+observer:
+  type: ekf                # ekf (fast, 1 kHz) | ekf_filterpy (reference) | kf (seed-000 linearized KF)
+  params:
+    # --- control model: geometry (docs/gearbox-model.md; same structure as the plant)
+    A1: 2.4e-3             # m^2, chamber-1 piston area (plant nominal; geometry is well known)
+    A2: 1.6e-3             # m^2, chamber-2 annular area
+    A_c: 1.4e-3            # m^2, floating-piston area (A1 - A2 < A_c < A1)
+    x_low: -0.012          # m, Low end stop (Neutral = 0)
+    x_high: 0.012          # m, High end stop
+    V1_dead: 17.0e-6       # m^3, plant 15 cm^3: +13 % deliberate offset (pipes/ports poorly known)
+    V2_dead: 17.0e-6       # m^3, plant 15 cm^3: +13 % deliberate offset
+    m_MP: 1.7              # kg, plant 1.5 kg: +13 % deliberate offset (linkage mass uncertain)
+    m_FP: 0.28             # kg, plant 0.25 kg: +12 % deliberate offset
+    # --- supply and ambient
+    p_sup: 9.5e+5          # Pa abs, seed 000 §3.1: 9.5 bar supply; also the assumed control-chamber pressure
+    T_sup: 293.15          # K, supply air temperature
+    p_atm: 101325.0        # Pa abs, ambient / exhaust
+    T_amb: 293.15          # K, ambient and wall temperature
+    # --- valves (ISO 6358), proportional opening u: supply u*C_in, exhaust (1-u)*C_ex
+    C_in: 0.88e-8          # m^3/(s Pa), plant 1.0e-8: -12 % deliberate offset
+    C_ex: 1.32e-8          # m^3/(s Pa), plant 1.2e-8: +10 % deliberate offset
+    b: 0.3                 # 1, critical pressure ratio (typical solenoid valve)
+    # --- heat transfer and friction
+    hA1: 0.34              # W/K, chamber-1 wall h*A (plant-like 0.3, +13 %: poorly known)
+    hA2: 0.34              # W/K, chamber-2 wall h*A
+    d_f: 170.0             # N s/m, viscous friction lumping the plant's Coulomb friction (~150 +13 %)
+    v_max: 5.0             # m/s, velocity bound after updates (physical max ~3.3 m/s: 450 m/s^2 over 12 mm)
+    max_substep_s: 1.0e-4  # s, explicit-Euler substep inside propagate (stable up to 5e-4; 1e-4: ~1 kPa RMS integration error)
+    valve_delay_on_s: 5.0e-3   # s, solenoid dead time + half the opening ramp (datasheet class: 4 ms + 2 ms ramp)
+    valve_delay_off_s: 4.0e-3  # s, de-energise dead time + half the ramp (3 ms + 2 ms)
+    # --- process noise: white rate errors with correlation time tau, Q = diag(sigma^2) * tau * dt
+    sigma_pdot: 1.0e+7     # Pa/s, pressure-rate model error per chamber: 10-15 % of filling rates up to ~9e7 Pa/s; 1e7 gave the lowest RMSE on a mismatched-model run
+    sigma_mdot: 1.0e-3     # kg/s, mass-flow model error: ~10 % of the choked supply flow (~0.01 kg/s)
+    sigma_xdot: 1.0e-3     # m/s, position-rate error (x' = v is exact; small slack for the FP/stop modes)
+    sigma_acc: 60.0        # m/s^2, acceleration error: Coulomb friction (~50-100 N) lumped as viscous, on 1.5-1.75 kg
+    tau_model_s: 1.0e-3    # s, correlation time of those model errors (~ the valve/flow time scale)
+    # --- measurement noise: R = pos_noise_std^2 + pos_quant^2 / 12
+    pos_noise_std: 2.0e-5  # m, position sensor noise (0.02 mm)
+    pos_quant: 1.0e-5      # m, position sensor quantization (0.01 mm)
+    # --- initial covariance after reset (chambers assumed at atmosphere)
+    p0_std: 2.0e+5         # Pa, the real chambers may hold residual pressure at start
+    p0_mass_corr: 0.9      # 1, p/m error correlation at reset (temperature ~ ambient)
+    x0_std: 1.0e-4         # m, initial position std (reset uses the measured position)
+    v0_std: 0.05           # m/s, initial velocity std (reset from rest)
+
+# Shift controller (hil_runtime.controllers.gearbox_shift): on/off valve logic that uses
+# the EKF's pressure and velocity estimates (seed 000's stated future work). Its force
+# balance uses the same control-model values as the observer above (not the plant's).
+controller:
+  type: gearbox_shift        # gearbox_shift | constant (open-loop valve test)
+  params:
+    low_position_m: -0.012   # m, Low gear = Low end stop (synchronised gear fully engaged)
+    neutral_position_m: 0.0  # m, Neutral = floating-piston shoulder
+    high_position_m: 0.012   # m, High gear = High end stop
+    hold_window_m: 4.0e-4    # m, a move ends (hold pattern) inside +-0.4 mm (acceptance tolerance is 0.5 mm)
+    hold_speed_m_s: 0.05     # m/s, ... below this speed; also the speed a Neutral approach brakes down to
+    release_window_m: 1.0e-3 # m, a held piston is driven again only outside +-1 mm (estimate noise is ~0.02 mm)
+    start_speed_m_s: 0.05    # m/s, stall detection: slower than this outside the release window
+    stall_retry_s: 0.02      # s, ... for 20 ms: drive again (e.g. stopped short by friction)
+    brake_decel_m_s2: 150.0  # m/s^2, mean deceleration once a brake pattern acts: the patterns give 250-600 m/s^2
+                             #   at full pressure (docs/gearbox-model.md statics), less while the pressure builds
+    end_approach_speed_m_s: 0.15  # m/s, allowed speed at an end stop: impact energy ~17 mJ on 1.5 kg (no slamming)
+    valve_dead_time_s: 4.0e-3     # s, solenoid dead time on energise (valve datasheet class; plant: 4 ms)
+    area_ch1_m2: 2.4e-3      # m^2, = observer A1
+    area_ch2_m2: 1.6e-3      # m^2, = observer A2
+    area_fp_m2: 1.4e-3       # m^2, = observer A_c
+    supply_pressure_pa: 9.5e+5  # Pa abs, = observer p_sup
+    mass_mp_kg: 1.7          # kg, = observer m_MP (control model, deliberately off the plant's 1.5)
+    mass_fp_kg: 0.28         # kg, = observer m_FP
+    viscous_n_s_m: 170.0     # N s/m, = observer d_f
+
+plant:
+  type: gearbox
+  params:
+    # --- geometry
+    x_low: -0.012              # m; Low end stop, docs/gearbox-model.md default -12 mm
+    x_high: 0.012              # m; High end stop (and FP upper limit), default +12 mm
+    area_1: 2.4e-3             # m^2; MP area, chamber 1 (pushes +x), ~55 mm bore
+    area_2: 1.6e-3             # m^2; MP annulus, chamber 2 (pushes -x); must be < area_1
+    area_c: 1.4e-3             # m^2; FP area in the control chamber; A1-A2 < A_c < A1 gives the Neutral detent
+    mass_mp: 1.5               # kg; MP + rod + shift rail + fork, reflected to the piston
+    mass_fp: 0.25              # kg; floating piston (light ring piston)
+    v1_dead: 15.0e-6           # m^3; chamber 1 dead volume at x_low (ports, valve line), 15 cm^3
+    v2_dead: 15.0e-6           # m^3; chamber 2 dead volume at x_high, 15 cm^3
+    vc_dead: 20.0e-6           # m^3; control chamber dead volume at x_fp = x_high, 20 cm^3
+    # --- air supply and ambient
+    p_sup: 950000.0            # Pa absolute; supply, seed 000 §3.1 (9.5 bar bench)
+    t_sup: 293.15              # K; supply air 20 C (= ambient, so rest is an exact equilibrium)
+    p_atm: 101325.0            # Pa absolute; exhaust/ambient, standard atmosphere
+    t_amb: 293.15              # K; ambient = chamber wall temperature = exhaust back-flow temperature
+    # --- valves (two 3/2 solenoids) and the control chamber restriction, ISO 6358
+    c_in: 1.0e-8               # m^3/(s Pa); sonic conductance supply -> chamber, ~3 mm orifice
+    c_ex: 1.2e-8               # m^3/(s Pa); sonic conductance chamber -> exhaust, slightly larger path
+    b_valve: 0.3               # 1; critical pressure ratio of the valve paths (typical solenoid valve)
+    c_feed: 1.0e-9             # m^3/(s Pa); control chamber fixed restriction to supply, ~0.9 mm orifice.
+                               #   The issue's 0.5e-9 made every move into/out of High take ~170-180 ms
+                               #   (the compressed air spring bleeds through it); 1e-9 gives 100-120 ms,
+                               #   inside the 40-150 ms full-stroke sanity window, and still peaks ~15 bar.
+    b_feed: 0.3                # 1; critical pressure ratio of that restriction (no data: same as valves)
+    valve_dead_on_s: 4.0e-3    # s; solenoid dead time on energise (coil current rise, pull-in)
+    valve_dead_off_s: 3.0e-3   # s; solenoid dead time on de-energise (flux decay)
+    valve_ramp_s: 2.0e-3       # s; effective opening 0 -> 1 after the dead time (armature stroke); 0 = step
+    # --- friction (MP: Karnopp + Stribeck + viscous; FP: Coulomb + viscous)
+    mp_f_static: 60.0          # N; MP breakaway force (seals + shift linkage)
+    mp_f_coulomb: 45.0         # N; MP sliding friction, must be <= mp_f_static
+    mp_v_stribeck: 0.01        # m/s; Stribeck velocity (static -> Coulomb decay)
+    mp_viscous: 80.0           # N s/m; MP viscous coefficient
+    fp_f_coulomb: 15.0         # N; FP Coulomb friction (one seal), static = Coulomb
+    fp_viscous: 20.0           # N s/m; FP viscous coefficient
+    stick_velocity_m_s: 1.0e-4 # m/s; Karnopp dead band (stick while |F| <= breakaway), << per-step dv of a moving piston
+    # --- wall heat transfer h*A (seed 002 eq. 3)
+    ha_1: 0.3                  # W/K; chamber 1, ~30 W/(m^2 K) over ~100 cm^2
+    ha_2: 0.3                  # W/K; chamber 2
+    ha_c: 0.3                  # W/K; control chamber (similar surface, no data)
+    # --- impacts (hybrid events, not penalty springs)
+    restitution_stop: 0.3      # 1; Newton restitution at the end stops and the FP shoulder
+    restitution_contact: 0.3   # 1; Newton restitution of MP-FP impacts (no data: same as stops)
+    rest_velocity_m_s: 0.05    # m/s; slower impacts are fully inelastic; must exceed the dv a pressure
+                               #   force adds in one step (~1000 m/s^2 x 50 us) or micro-bounces chatter
+    # --- position sensor
+    sensor_delay_s: 0.5e-3     # s; sensor + ADC + ECU sampling delay
+    sensor_resolution_m: 1.0e-5  # m; quantisation 0.01 mm (0 = off)
+    sensor_noise_m: 2.0e-5     # m; Gaussian noise sigma 0.02 mm from the plant's rng (0 = off)
+    # --- numerics
+    integration_step_s: 5.0e-5 # s; fixed internal step: symplectic Euler (mechanics) + explicit Euler
+                               #   (chamber mass/energy); ~0.02-0.05 mm / 0.02 bar from a 5 us reference
