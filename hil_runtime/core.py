@@ -76,7 +76,7 @@ class RuntimeCore:
         self.sp_msg = frames.setpoint.message
         self.sp_signal = frames.setpoint.signal
         self.en_signal = frames.setpoint.enable_signal
-        truth_names = tuple(frames.truth.messages)
+        truth_names = tuple(frames.truth.messages) if frames.truth is not None else ()
         self.router = RxRouter(db, [self.pos_msg, self.sp_msg], monitor_names=truth_names,
                                max_delta_counter=frames.max_delta_counter)
         self.counters: RejectCounters = self.router.counters
@@ -85,7 +85,8 @@ class RuntimeCore:
 
         self.tx_cmd = TxFrame(db, frames.command.message)
         self.tx_status = TxFrame(db, frames.status.message)
-        self.tx_est = TxFrame(db, frames.estimate.message)
+        # monitoring only: an estimate outside the DBC range is clamped, never fatal
+        self.tx_est = TxFrame(db, frames.estimate.message, saturate=True)
         self.status_every = max(1, round(frames.status.period_s / self.dt_s))
         self.est_every = max(1, round(frames.estimate.period_s / self.dt_s))
 

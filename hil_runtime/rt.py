@@ -42,7 +42,19 @@ def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
         raise BusError(f"cannot open bus {b.interface}:{b.channel}: {exc}") from exc
 
 
-def drain(bus: can.BusABC, out: list, msgs: list | None = None) -> list:
+def own_echo_ids(config: Any, sent: Iterable[str]) -> frozenset[int]:
+    """IDs to drop on receive because they are our own frames echoed back.
+
+    python-can's ``udp_multicast`` loops a node's own datagrams back to it
+    (IP multicast loopback), unlike SocketCAN, which does not echo to the sending
+    socket unless asked. Only there do we drop our own IDs before counting.
+    """
+    if config.bus.interface != "udp_multicast" or config.bus.receive_own_messages:
+        return frozenset()
+    return frozenset(config.db.get_message_by_name(n).frame_id for n in sent)
+
+
+def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozenset[int] = frozenset()) -> list:
     """Every frame waiting on the bus now (non-blocking), as (id, data, is_extended)."""
     out.clear()
     if msgs is not None:
@@ -55,7 +67,7 @@ def drain(bus: can.BusABC, out: list, msgs: list | None = None) -> list:
             return out
         if msg is None:
             return out
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in skip_ids:
             continue
         out.append((msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
         if msgs is not None:

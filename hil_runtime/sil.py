@@ -57,9 +57,13 @@ def _drain(bus: can.BusABC, out: list) -> list:
         out.append((msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
 
 
-def _send(bus: can.BusABC, frames: list[tuple[int, bytes]], t_s: float) -> None:
+def _send(bus: can.BusABC, frames: list[tuple[int, bytes]], t_s: float, flog: FrameLog | None) -> None:
     for fid, data in frames:
-        bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t_s))
+        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t_s)
+        bus.send(msg)
+        if flog is not None:
+            # every frame on this bus is sent by one of the three nodes: log it once, at send
+            flog.frame(msg)
 
 
 def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed: int | None = None,
@@ -77,11 +81,13 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
 
     channel = f"sil-{uuid.uuid4().hex}"
     kw = dict(interface="virtual", channel=channel, preserve_timestamps=True)
+    # Two bus handles: the daemon's, and one shared by the ECU and the bench supervisor
+    # (the supervisor only sends, and the ECU ignores its frames): a virtual bus
+    # deep-copies every frame once per *other* handle, so fewer handles = faster SIL.
     ecu_bus = can.Bus(**kw)
     hil_bus = can.Bus(**kw)
-    bench_bus = can.Bus(**kw)
-    log_bus = can.Bus(**kw) if (out is not None and log_frames) else None
-    flog = FrameLog(out, config.logging.frame_format, threaded=False) if log_bus is not None else None
+    bench_bus = ecu_bus
+    flog = FrameLog(out, config.logging.frame_format, threaded=False) if (out is not None and log_frames) else None
 
     dt = 1.0 / config.loop.rate_hz
     n_ticks = int(round(scenario.end_s / dt)) + 1
@@ -92,8 +98,8 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
     try:
         for k in range(n_ticks):
             t = k * dt
-            _send(ecu_bus, ecu.step(t, _drain(ecu_bus, buf_ecu)), t)
-            _send(bench_bus, sup.step(t), t)
+            _send(ecu_bus, ecu.step(t, _drain(ecu_bus, buf_ecu)), t, flog)
+            _send(bench_bus, sup.step(t), t, flog)
             t0 = perf()
             frames = _drain(hil_bus, buf_hil)
             core.rx(t, frames)
@@ -103,20 +109,13 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
             core.control()
             t3 = perf()
             tx = core.tx()
-            _send(hil_bus, tx, t)
+            _send(hil_bus, tx, t, flog)
             t4 = perf()
             rec.record(core, 0.0, (t4 - t0) * 1e6, ((t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, (t4 - t3) * 1e6))
-            if log_bus is not None:
-                while True:
-                    msg = log_bus.recv(timeout=0)
-                    if msg is None:
-                        break
-                    flog.frame(msg)
     finally:
         wall = perf() - wall0
-        for b in (ecu_bus, hil_bus, bench_bus, log_bus):
-            if b is not None:
-                b.shutdown()
+        for b in (ecu_bus, hil_bus):
+            b.shutdown()
         if flog is not None:
             flog.close()
 

@@ -54,8 +54,9 @@ class EcuCore:
         self.timeout_s = config.ecu.command_timeout_ms * 1e-3
         self.tx_pos = TxFrame(db, frames.position.message)
         self.pos_signal = frames.position.signal
-        self.tx_truth = [TxFrame(db, name) for name in frames.truth.messages]
-        self.truth_every = max(1, round(frames.truth.period_s / self.period_s))
+        truth_names = frames.truth.messages if frames.truth is not None else []
+        self.tx_truth = [TxFrame(db, name, saturate=True) for name in truth_names]
+        self.truth_every = max(1, round(frames.truth.period_s / self.period_s)) if truth_names else 1
         self.pos_every = max(1, round(frames.position.period_s / self.period_s))
         self._pos_values = {self.pos_signal: 0.0, "SensorStatus": 0.0}
         self._truth_values = [{s.name: 0.0 for s in db.get_message_by_name(f.name).signals
@@ -112,7 +113,3 @@ class EcuCore:
             else:
                 v = float(getattr(truth, attr)[idx])
             values[name] = v
-        # keep encoded values inside the DBC ranges (truth is telemetry, never control)
-        for name in ("TruePressure1", "TruePressure2", "ControlPressure"):
-            if name in values:
-                values[name] = min(max(values[name], 0.0), 1.3e6)

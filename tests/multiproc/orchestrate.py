@@ -1,0 +1,66 @@
+"""Start sim-ecu, hil-runtime run and the bench supervisor as separate processes.
+
+Run *inside* a private network namespace that has only loopback (see
+tests/multiproc/netns.py): the bus is python-can's udp_multicast, which must
+never run in the machine's own namespace.
+
+    python -m tests.multiproc.orchestrate OUT_DIR SCENARIO [--set k=v ...]
+
+Writes OUT_DIR/orchestrate.json with each process's exit status and output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def main() -> int:
+    out = Path(sys.argv[1])
+    scenario = sys.argv[2]
+    extra = sys.argv[3:]
+    out.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    config = str(Path(__file__).resolve().parents[2] / "configs" / "gearbox.yaml")
+    sets = ["--set", "bus.interface=udp_multicast", "--set", "bus.channel=239.74.163.2", *extra]
+    logs = {}
+
+    def start(name, args):
+        fh = open(out / f"{name}.log", "w")  # noqa: SIM115
+        logs[name] = fh
+        return subprocess.Popen([py, *args], stdout=fh, stderr=subprocess.STDOUT)
+
+    ecu = start("sim-ecu", ["-m", "sim_ecu", config, *sets, "--summary", str(out / "ecu.json")])
+    time.sleep(1.0)  # imports; the daemon waits in INIT for positions anyway
+    hil = start("hil-runtime", ["-m", "hil_runtime", "run", config, *sets, "--out", str(out / "run"),
+                                "--scenario-name", Path(scenario).stem])
+    time.sleep(1.5)
+    sup = start("supervise", ["-m", "hil_runtime", "supervise", config, *sets, "--scenario", scenario])
+    result = {}
+    try:
+        result["supervise"] = sup.wait(timeout=120)
+        time.sleep(0.3)
+    finally:
+        for name, p in (("hil-runtime", hil), ("sim-ecu", ecu)):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+            try:
+                result[name] = p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                result[name] = "killed"
+        for fh in logs.values():
+            fh.close()
+    result["logs"] = {n: (out / f"{n}.log").read_text()[-4000:] for n in logs}
+    (out / "orchestrate.json").write_text(json.dumps(result, indent=2))
+    return 0 if all(result[n] == 0 for n in ("supervise", "hil-runtime", "sim-ecu")) else 1
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""sim-ecu, hil-runtime run and the bench supervisor as separate real-time processes.
+
+Bus: python-can udp_multicast inside a private network namespace with only
+loopback (never in the machine's own namespace). 1 kHz, 10 s of shifts.
+Timing is not asserted (shared noisy machine); behaviour is.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from .netns import netns_unavailable_reason, run_in_netns
+
+REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.multiproc
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    reason = netns_unavailable_reason()
+    if reason is not None:
+        print(f"SKIP multi-process tier: {reason}")
+        pytest.skip(reason)
+    out = tmp_path_factory.mktemp("mp")
+    scenario = REPO / "tests" / "files" / "scenarios" / "shifts_10s.yaml"
+    r = run_in_netns([sys.executable, "-m", "tests.multiproc.orchestrate", str(out), str(scenario)],
+                     timeout=240, cwd=str(REPO))
+    print(r.stdout[-3000:], r.stderr[-3000:])
+    return out, r
+
+
+def test_processes_exit_cleanly(run_dir):
+    out, r = run_dir
+    res = json.loads((out / "orchestrate.json").read_text())
+    assert res["supervise"] == 0, res["logs"]["supervise"]
+    assert res["hil-runtime"] == 0, res["logs"]["hil-runtime"]  # SIGTERM -> safe command, exit 0
+    assert res["sim-ecu"] == 0, res["logs"]["sim-ecu"]
+
+
+def test_frames_flow_both_ways_and_report_is_written(run_dir):
+    out, _ = run_dir
+    report = json.loads((out / "run" / "report.json").read_text())
+    for key in ("rig", "scenario", "duration_s", "loop", "observer", "moves", "frames", "state_changes"):
+        assert key in report
+    assert report["loop"]["rate_hz"] == 1000.0
+    # ~9.5 s of 1 kHz positions received, commands sent every tick
+    assert report["frames"]["rx"] > 5000
+    assert report["frames"]["tx"] > 5000
+    ecu = json.loads((out / "ecu.json").read_text())
+    assert ecu["commands_ok"] > 5000  # the ECU accepted the daemon's E2E-protected commands
+    assert sum(ecu["rejected"].values()) < 0.01 * ecu["commands_ok"]
+    # the frame log reads back with python-can
+    import can
+
+    n = sum(1 for _ in can.LogReader(str(out / "run" / "frames.blf")))
+    assert n > 10000
+
+
+def test_shifts_complete(run_dir):
+    out, _ = run_dir
+    report = json.loads((out / "run" / "report.json").read_text())
+    states = [c["to"] for c in report["state_changes"]]
+    assert "ACTIVE" in states
+    moves = [m for m in report["moves"] if m["from"] != m["to"]]
+    # N->H->N->L->N->H->N->L->N: 8 real gear changes
+    assert len(moves) >= 8, report["moves"]
+    for m in moves:
+        assert m["settle_time_s"] is not None, m
+        assert m["settle_time_s"] <= 0.35, m  # real-time jitter allowed on top of the SIL limit
+        assert m["final_error_mm"] <= 0.5, m
+    assert report["observer"]["pressure_rmse_kpa"]["ch1"] is not None

@@ -1,0 +1,232 @@
+"""The daemon core without I/O: states, freshness, E2E rejection counting, safe output."""
+
+import math
+
+import cantools
+import numpy as np
+import pytest
+
+from hil_runtime.codec import TxFrame
+from hil_runtime.config import load_config
+from hil_runtime.controllers.base import Controller
+from hil_runtime.controllers.gearbox_shift import GearboxShiftParams
+from hil_runtime.core import RuntimeCore, State
+from hil_runtime.sil import build_plugins
+
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+DT = 0.001
+
+
+@pytest.fixture
+def cfg():
+    return load_config(REPO / "configs" / "gearbox.yaml")
+
+
+class Bench:
+    """Crafts the frames the core receives: ECU positions, bench setpoints, truth."""
+
+    def __init__(self, cfg):
+        self.db = cfg.db
+        self.pos = TxFrame(cfg.db, "ActuatorPosition")
+        self.sp = TxFrame(cfg.db, "GearRequest")
+        self.truth = TxFrame(cfg.db, "SimTruthPressure")
+
+    def position(self, x_m, **kw):
+        return (self.pos.frame_id, self.pos.encode({"Position": x_m, "SensorStatus": 0}, **kw), False)
+
+    def setpoint(self, gear, enable=True):
+        return (self.sp.frame_id, self.sp.encode({"Gear": gear, "Enable": 1 if enable else 0}), False)
+
+
+def make_core(cfg, controller=None):
+    obs, ctrl, _ = build_plugins(cfg)
+    return RuntimeCore(cfg, obs, controller or ctrl)
+
+
+def run(core, bench, ticks, t0=0.0, x=0.0, gear=1, enable=True, position=True, setpoint=True):
+    outs = []
+    for k in range(ticks):
+        t = t0 + k * DT
+        frames = []
+        if position:
+            frames.append(bench.position(x))
+        if setpoint and k % 20 == 0:
+            frames.append(bench.setpoint(gear, enable))
+        outs.append(core.step(t, frames))
+    return outs, t0 + ticks * DT
+
+
+def decode(db, frames, name):
+    msg = db.get_message_by_name(name)
+    return [db.decode_message(msg.frame_id, data, decode_choices=False) for fid, data in frames if fid == msg.frame_id]
+
+
+def test_init_ready_active_and_safe_output_until_active(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    out = core.step(0.0, [])
+    assert core.state is State.INIT
+    cmd = decode(cfg.db, out, "ValveCommand")[0]
+    assert (cmd["Solenoid1"], cmd["Solenoid2"]) == (0, 0)  # safe_state
+    core.step(DT, [bench.position(0.0)])
+    assert core.state is State.READY
+    core.step(2 * DT, [bench.position(0.0), bench.setpoint(2)])
+    assert core.state is State.ACTIVE
+    assert [c.to_state for c in core.state_changes] == [State.READY, State.ACTIVE]
+
+
+def test_status_and_estimate_frames_at_their_rates(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    outs, _ = run(core, bench, 100)
+    flat = [f for o in outs for f in o]
+    n_cmd = len(decode(cfg.db, flat, "ValveCommand"))
+    n_status = len(decode(cfg.db, flat, "RuntimeStatus"))
+    n_est = len(decode(cfg.db, flat, "ObserverEstimate"))
+    assert n_cmd == 100
+    assert n_status == 10  # 10 ms period at 1 kHz
+    assert 9 <= n_est <= 10  # from the first valid position on
+    st = decode(cfg.db, flat, "RuntimeStatus")[-1]
+    assert st["State"] == int(State.ACTIVE)
+
+
+def test_position_stale_leads_to_safe_within_timeout(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 50, gear=2)
+    assert core.state is State.ACTIVE
+    timeout_ticks = cfg.frames.position.timeout_periods * round(cfg.frames.position.period_s / DT)
+    # silence on the position frame, setpoints keep coming
+    for k in range(timeout_ticks + 2):
+        out = core.step(t + k * DT, [bench.setpoint(2)] if k % 20 == 0 else [])
+        if core.state is State.SAFE:
+            break
+    assert core.state is State.SAFE
+    assert k <= timeout_ticks + 1
+    assert core.state_changes[-1].reason == "position stale"
+    cmd = decode(cfg.db, out, "ValveCommand")[0]
+    assert (cmd["Solenoid1"], cmd["Solenoid2"]) == (0, 0)
+    assert core.stale_events == 1
+
+
+def test_setpoint_stale_leads_to_safe(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 50)
+    _, t = run(core, bench, 300, t0=t, setpoint=False)
+    assert core.state is State.SAFE
+    assert core.state_changes[-1].reason == "setpoint stale"
+
+
+def test_leaving_safe_needs_a_re_enable(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 50)
+    _, t = run(core, bench, 30, t0=t, position=False)
+    assert core.state is State.SAFE
+    # inputs fresh again with enable still 1: stays SAFE
+    _, t = run(core, bench, 100, t0=t, enable=True)
+    assert core.state is State.SAFE
+    # enable 0 re-arms (-> READY), enable 1 activates
+    _, t = run(core, bench, 30, t0=t, enable=False)
+    assert core.state is State.READY
+    _, t = run(core, bench, 30, t0=t, enable=True)
+    assert core.state is State.ACTIVE
+
+
+def test_disable_goes_to_ready(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 50)
+    _, t = run(core, bench, 30, t0=t, enable=False)
+    assert core.state is State.READY
+    assert core.state_changes[-1].reason == "disabled by setpoint"
+
+
+@pytest.mark.parametrize("reason,make", [
+    ("crc", lambda b: b.position(0.005, corrupt_crc=True)),
+    ("length", lambda b: (b.pos.frame_id, b.position(0.005)[1][:3], False)),
+    ("range", lambda b: (b.pos.frame_id, _raw_position(b, 0x7FFF), False)),
+    ("unknown", lambda b: (0x7AB, b"\x00" * 8, False)),
+    ("unknown", lambda b: (0x18FF1234, b"\x00" * 8, True)),
+])
+def test_bad_position_frames_are_rejected_counted_and_never_used(cfg, reason, make):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 20, x=0.001)
+    before = core.position_m
+    out = core.step(t, [make(bench)])
+    assert getattr(core.counters, reason) == 1
+    assert core.counters.total == 1
+    assert core.position_m == before  # the bad frame's value was not used
+    assert core.z is None
+    st = decode(cfg.db, core.step(t + DT, [bench.position(0.001)]) + out, "RuntimeStatus")
+    # the counter shows up in the next status frame
+    _, t2 = run(core, bench, 10, t0=t + 2 * DT, x=0.001)
+    outs, _ = run(core, bench, 10, t0=t2, x=0.001)
+    st = decode(cfg.db, [f for o in outs for f in o], "RuntimeStatus")[-1]
+    field = {"crc": "RejectedCrc", "length": "RejectedLength", "range": "RejectedRange",
+             "unknown": "RejectedUnknown"}[reason]
+    assert st[field] == 1
+
+
+def _raw_position(bench, raw):
+    """A position frame whose Position raw value is out of the DBC range, with valid E2E."""
+    from cantools.autosar.end_to_end import apply_profile2_crc
+
+    good = bytearray(bench.position(0.0)[1])
+    good[2:4] = int(raw).to_bytes(2, "little", signed=True)
+    data_id = bench.pos.data_id
+    return bytes(apply_profile2_crc(bytes(good), data_id))
+
+
+def test_repeated_counter_is_rejected(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 5, x=0.001)
+    frame = bench.position(0.002)
+    core.step(t, [frame])
+    assert core.position_m == pytest.approx(0.002)
+    core.step(t + DT, [(frame[0], frame[1], False)])  # same bytes again: same counter
+    assert core.counters.counter == 1
+
+
+def test_truth_frames_go_to_the_sink_not_to_control(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    seen = []
+    core.truth_sink = lambda t, name, values: seen.append((name, dict(values)))
+    truth = bench.truth.encode({"TruePressure1": 5e5, "TruePressure2": 2e5, "TrueTemperature1": 300.0,
+                                "TrueTemperature2": 290.0})
+    run(core, bench, 5)
+    core.step(0.01, [(bench.truth.frame_id, truth, False), bench.position(0.0)])
+    assert seen and seen[0][0] == "SimTruthPressure"
+    assert seen[0][1]["TruePressure1"] == pytest.approx(5e5, abs=20.0)
+    assert core.counters.total == 0
+
+
+def test_controller_fault_goes_safe(cfg):
+    class NaNController(Controller):
+        Params = GearboxShiftParams
+        outputs = ("Solenoid1", "Solenoid2")
+        output_min = (0.0, 0.0)
+        output_max = (1.0, 1.0)
+
+        def target_position(self, ref):
+            return 0.0
+
+        def _step(self, reference, estimate, dt_s, out):
+            out[:] = math.nan
+
+    core, bench = make_core(cfg, NaNController(GearboxShiftParams(), DT)), Bench(cfg)
+    outs, _ = run(core, bench, 10)
+    assert core.state is State.SAFE
+    assert core.state_changes[-1].reason.startswith("controller fault")
+    cmd = decode(cfg.db, outs[-1], "ValveCommand")[0]
+    assert (cmd["Solenoid1"], cmd["Solenoid2"]) == (0, 0)
+
+
+def test_observer_failure_goes_to_fault(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    run(core, bench, 10)
+    core.observer.estimate.position_m = float("nan")
+
+    def broken_step(u, z, dt):
+        core.observer.estimate.pressures_pa[0] = np.nan
+
+    core.observer.step = broken_step
+    core.step(0.02, [bench.position(0.0)])
+    assert core.state is State.FAULT
