@@ -20,7 +20,7 @@ import can
 from .core import RuntimeCore, State
 from .framelog import FrameLog
 from .recorder import Recorder, build_report
-from .rt import StopFlag, drain, open_bus, own_echo_ids
+from .rt import StopFlag, accepted_ids, drain, open_bus, own_echo_ids
 from .scheduler import RateKeeper
 from .sil import gear_names
 
@@ -40,11 +40,12 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
     max_ticks = int(min(duration_s or 600.0, 600.0) * config.loop.rate_hz) + 16
     rec = Recorder(capacity_ticks=max_ticks, max_ticks=max_ticks)
     core.truth_sink = rec.truth_sink
-    stop = stop or StopFlag()
+    stop = stop if stop is not None else StopFlag()
     consumed = [config.frames.position.message, config.frames.setpoint.message, *config.frames.truth.messages]
     bus = open_bus(config, consumed)
     f = config.frames
     skip = own_echo_ids(config, [f.command.message, f.status.message, f.estimate.message])
+    accept = accepted_ids(config, consumed)
     flog = FrameLog(out, config.logging.frame_format, flush_interval_s=config.logging.flush_interval_s,
                     threaded=True, signal_columns=SIGNAL_COLUMNS if config.logging.signals else None)
     log.info("running %s on %s:%s at %.0f Hz, logging to %s", config.rig, config.bus.interface,
@@ -68,7 +69,7 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
             core.missed_ticks = rk.missed
             core.logging_degraded = flog.degraded
             t0 = perf()
-            drain(bus, frames, msgs, skip)
+            drain(bus, frames, msgs, skip, accept)
             core.rx(t, frames)
             t1 = perf()
             core.observe()

@@ -15,12 +15,17 @@ from .errors import BusError
 log = logging.getLogger(__name__)
 
 
+KERNEL_FILTER_INTERFACES = ("socketcan",)
+
+
 def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
     """Open the configured python-can bus, with receive filters for the consumed messages.
 
-    With ``bus.can_filters: true`` the filters are installed in the kernel on
-    SocketCAN (frames with other IDs never reach Python); other interfaces filter
-    in python-can.
+    With ``bus.can_filters: true`` on SocketCAN the filters are installed in the
+    kernel: frames with other IDs never reach Python. Other interfaces get no
+    python-can filters (python-can's software filter makes a non-blocking
+    ``recv()`` return None at the first non-matching frame, which would leave the
+    rest queued); :func:`drain` filters them instead, by :func:`accepted_ids`.
     """
     b = config.bus
     kwargs: dict[str, Any] = {
@@ -31,7 +36,7 @@ def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
     if b.interface not in ("virtual", "udp_multicast"):
         kwargs["bitrate"] = b.bitrate
     names = list(consumed)
-    if b.can_filters and names:
+    if b.can_filters and names and b.interface in KERNEL_FILTER_INTERFACES:
         kwargs["can_filters"] = [
             {"can_id": config.db.get_message_by_name(n).frame_id, "can_mask": 0x7FF, "extended": False}
             for n in names
@@ -40,6 +45,17 @@ def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open bus {b.interface}:{b.channel}: {exc}") from exc
+
+
+def accepted_ids(config: Any, consumed: Iterable[str]) -> frozenset[int] | None:
+    """IDs :func:`drain` keeps when the kernel does not filter (None: keep everything).
+
+    Mirrors the kernel filters of SocketCAN on interfaces that have none, so a
+    node counts as *unknown* only what its filters would have let through.
+    """
+    if not config.bus.can_filters or config.bus.interface in KERNEL_FILTER_INTERFACES:
+        return None
+    return frozenset(config.db.get_message_by_name(n).frame_id for n in consumed)
 
 
 def own_echo_ids(config: Any, sent: Iterable[str]) -> frozenset[int]:
@@ -54,7 +70,8 @@ def own_echo_ids(config: Any, sent: Iterable[str]) -> frozenset[int]:
     return frozenset(config.db.get_message_by_name(n).frame_id for n in sent)
 
 
-def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozenset[int] = frozenset()) -> list:
+def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozenset[int] = frozenset(),
+          accept_ids: frozenset[int] | None = None) -> list:
     """Every frame waiting on the bus now (non-blocking), as (id, data, is_extended)."""
     out.clear()
     if msgs is not None:
@@ -67,9 +84,12 @@ def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozen
             return out
         if msg is None:
             return out
-        if msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in skip_ids:
+        fid = msg.arbitration_id
+        if msg.is_error_frame or msg.is_remote_frame or fid in skip_ids:
             continue
-        out.append((msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
+        if accept_ids is not None and fid not in accept_ids:
+            continue
+        out.append((fid, bytes(msg.data), msg.is_extended_id))
         if msgs is not None:
             msgs.append(msg)
 

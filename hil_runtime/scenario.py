@@ -46,7 +46,7 @@ def setpoint_choices(db: Any, message: str, signal: str) -> dict[str, int]:
     sig = db.get_message_by_name(message).get_signal_by_name(signal)
     if not sig.choices:
         return {}
-    return {str(name): int(value) for value, name in sig.choices.items()}
+    return {str(name): int(value) for value, name in sorted(sig.choices.items())}
 
 
 def parse_scenario(data: Any, choices: Mapping[str, int], where: str, name: str) -> Scenario:

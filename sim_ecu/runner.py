@@ -9,7 +9,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hil_runtime.rt import StopFlag, drain, open_bus, own_echo_ids
+from hil_runtime.rt import StopFlag, accepted_ids, drain, open_bus, own_echo_ids
 from hil_runtime.scheduler import RateKeeper
 
 from .ecu import EcuCore
@@ -22,9 +22,11 @@ def run_ecu(config: Any, *, duration_s: float | None = None, stop: StopFlag | No
     rng = np.random.default_rng(config.ecu.seed if seed is None else seed)
     plant = config.plant.cls(config.plant.params, rng)
     ecu = EcuCore(config, plant)
-    stop = stop or StopFlag()
+    stop = stop if stop is not None else StopFlag()
     bus = open_bus(config, [config.frames.command.message])
-    skip = own_echo_ids(config, [config.frames.position.message, *config.frames.truth.messages])
+    truth = config.frames.truth.messages if config.frames.truth is not None else []
+    skip = own_echo_ids(config, [config.frames.position.message, *truth])
+    accept = accepted_ids(config, [config.frames.command.message])
     rk = RateKeeper(ecu.period_s, spin_s=config.loop.spin_us * 1e-6)
     frames: list = []
     tx_errors = 0
@@ -36,7 +38,7 @@ def run_ecu(config: Any, *, duration_s: float | None = None, stop: StopFlag | No
             t = rk.last_wakeup_s - rk.start_s
             if duration_s is not None and t >= duration_s:
                 break
-            for fid, data in ecu.step(t, drain(bus, frames, skip_ids=skip)):
+            for fid, data in ecu.step(t, drain(bus, frames, skip_ids=skip, accept_ids=accept)):
                 try:
                     bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
                                          timestamp=time.time()), timeout=0)

@@ -25,7 +25,13 @@ def run_dir(tmp_path_factory):
         pytest.skip(reason)
     out = tmp_path_factory.mktemp("mp")
     scenario = REPO / "tests" / "files" / "scenarios" / "shifts_10s.yaml"
-    r = run_in_netns([sys.executable, "-m", "tests.multiproc.orchestrate", str(out), str(scenario)],
+    # Three Python processes at 1 kHz share this 2-core machine with whatever else runs
+    # on it: a 10 ms scheduling hiccup of sim-ecu would trip the bench's 10-period position
+    # timeout and park the daemon in SAFE (it then needs a re-enable). The host tier
+    # checks the protocol and the shifts, so it allows 50 periods; the timeout itself is
+    # tested in the core unit tests and the vcan tier.
+    r = run_in_netns([sys.executable, "-m", "tests.multiproc.orchestrate", str(out), str(scenario),
+                      "--set", "frames.position.timeout_periods=50"],
                      timeout=240, cwd=str(REPO))
     print(r.stdout[-3000:], r.stderr[-3000:])
     return out, r
@@ -71,3 +77,22 @@ def test_shifts_complete(run_dir):
         assert m["settle_time_s"] <= 0.35, m  # real-time jitter allowed on top of the SIL limit
         assert m["final_error_mm"] <= 0.5, m
     assert report["observer"]["pressure_rmse_kpa"]["ch1"] is not None
+
+
+def test_sigterm_leaves_the_safe_command_and_safe_state_on_the_bus(run_dir):
+    out, _ = run_dir
+    import can
+    import cantools
+
+    db = cantools.database.load_file(str(REPO / "dbc" / "gearbox.dbc"))
+    last = {}
+    for m in can.LogReader(str(out / "run" / "frames.blf")):
+        if m.arbitration_id in (0x0A0, 0x300):
+            last[m.arbitration_id] = m
+    cmd = db.decode_message(0x0A0, last[0x0A0].data, decode_choices=False)
+    status = db.decode_message(0x300, last[0x300].data, decode_choices=False)
+    assert (cmd["Solenoid1"], cmd["Solenoid2"]) == (0, 0)  # configured safe_state
+    assert status["State"] == 3  # SAFE
+    report = json.loads((out / "run" / "report.json").read_text())
+    assert report["state_changes"][-1]["to"] == "SAFE"
+    assert report["state_changes"][-1]["reason"].startswith("signal")

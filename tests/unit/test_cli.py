@@ -1,0 +1,98 @@
+"""Command line: bad arguments, configs, overrides and scenarios give a clear message and exit 2."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil_runtime.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIG = str(REPO / "configs" / "gearbox.yaml")
+SCENARIO = str(REPO / "scenarios" / "gearbox_shifts.yaml")
+
+
+def run(argv, capsys):
+    with pytest.raises(SystemExit) as ei:
+        main(argv)
+    return ei.value.code, capsys.readouterr().err
+
+
+def test_no_command(capsys):
+    code, err = run([], capsys)
+    assert code == 2 and "COMMAND" in err
+
+
+def test_unknown_command(capsys):
+    code, err = run(["fly", CONFIG], capsys)
+    assert code == 2 and "invalid choice: 'fly'" in err
+
+
+def test_sil_needs_a_scenario(capsys):
+    code, err = run(["sil", CONFIG, "--out", "x"], capsys)
+    assert code == 2 and "--scenario" in err
+
+
+def test_missing_config_file(capsys, tmp_path):
+    code, err = run(["sil", str(tmp_path / "nope.yaml"), "--scenario", SCENARIO, "--out", str(tmp_path)], capsys)
+    assert code == 2
+    assert "nope.yaml" in err and "error:" in err
+
+
+def test_bad_override_names_the_override(capsys, tmp_path):
+    code, err = run(["sil", CONFIG, "--set", "loop.rate_hz", "--scenario", SCENARIO, "--out", str(tmp_path)], capsys)
+    assert code == 2 and "loop.rate_hz" in err
+
+
+def test_override_out_of_range_names_key_and_reason(capsys, tmp_path):
+    code, err = run(["sil", CONFIG, "--set", "loop.rate_hz=-5", "--scenario", SCENARIO, "--out", str(tmp_path)],
+                    capsys)
+    assert code == 2
+    assert "gearbox.yaml: loop.rate_hz: -5" in err and "out of range" in err
+
+
+def test_unknown_plugin_lists_valid_names(capsys, tmp_path):
+    code, err = run(["sil", CONFIG, "--set", "observer.type=ekff", "--scenario", SCENARIO, "--out", str(tmp_path)],
+                    capsys)
+    assert code == 2
+    assert "observer.type: unknown observer 'ekff'; valid: ekf, ekf_filterpy, kf" in err
+
+
+def test_bad_scenario_is_rejected_with_its_key(capsys, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("steps:\n  - {at_s: 0.1, request: Reverse}\nend_s: 1.0\n")
+    code, err = run(["sil", CONFIG, "--scenario", str(bad), "--out", str(tmp_path)], capsys)
+    assert code == 2
+    assert "bad.yaml: steps[0].request: 'Reverse' is not a valid request; valid: Low, Neutral, High" in err
+
+
+@pytest.mark.parametrize("arg", ["0", "-1", "soon"])
+def test_run_duration_must_be_positive(capsys, arg):
+    code, err = run(["run", CONFIG, "--duration", arg], capsys)
+    assert code == 2 and "--duration" in err
+
+
+def test_sim_ecu_bad_duration(capsys):
+    from sim_ecu.cli import main as ecu_main
+
+    with pytest.raises(SystemExit) as ei:
+        ecu_main([CONFIG, "--duration", "-2"])
+    assert ei.value.code == 2
+    assert "--duration must be > 0" in capsys.readouterr().err
+
+
+def test_run_on_a_bus_that_cannot_open_fails_cleanly(capsys, tmp_path):
+    # the "socketcan" interface cannot open on a host without AF_CAN / without that channel
+    code = main(["run", CONFIG, "--set", "bus.channel=nonexistent-can9", "--out", str(tmp_path / "r"),
+                 "--duration", "0.1"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "cannot open bus socketcan:nonexistent-can9" in err
+
+
+def test_sil_writes_report(capsys, tmp_path):
+    code = main(["sil", CONFIG, "--scenario", SCENARIO, "--out", str(tmp_path), "--no-plots"])
+    assert code == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["scenario"] == "gearbox_shifts"
+    assert "report:" in capsys.readouterr().out
