@@ -6,16 +6,39 @@ nonlinear model behind seed 000 (Szabo et al., eq. 1 state vector). This is the
 values (DESIGN.md §4):
 
 * no dry friction (the plant's Coulomb/Stribeck friction is lumped into ``d_f``),
-* the control chamber is at constant pressure ``p_sup`` (no air-spring dynamics),
-  so while the main piston (MP) is in contact with the floating piston (FP), i.e.
-  ``x > 0``, the FP adds a constant force ``-(p_sup - p_atm) A_c`` and its mass,
-* no valve dynamics: a command ``u in [0, 1]`` is a proportional opening, supply
-  conductance ``u C_in`` and exhaust conductance ``(1 - u) C_ex`` (ISO 6358, shared
-  helpers in :mod:`hil_runtime.physics`).
+* the floating piston (FP) is not a separate body: it is taken to follow the main
+  piston (MP) while they touch, ``x_FP = max(x, 0)`` (the FP is ~6x lighter than the MP
+  and pushed by ~1.2 kN, so it never lags behind the MP; in closed-loop SIL the two
+  differ by < 0.01 mm), so for ``x > 0`` the moving mass is ``m_MP + m_FP``,
+* the **control chamber** behind the FP is an air spring (seed 000 §2): its air mass
+  ``m_c`` and pressure ``p_c`` are a deterministic *sub-model* integrated alongside the
+  filter state, from the FP position above (``V_c = Vc_dead + A_c (x_high - max(x, 0))``)
+  and the feed flow through the fixed restriction to supply (``C_feed``, ``b_feed``,
+  ISO 6358, both directions). It is **not** a filter state (the seed's six states are
+  kept): the observers carry it as ``cc = [p_c, m_c, V_c]`` next to ``x``, it is advanced
+  by :func:`propagate` with the estimated motion, and the Jacobian treats ``p_c`` as a
+  known input. ``V_c`` is the volume at which ``p_c`` was last computed: the work term
+  always runs from it to the volume at the current estimate, so the measurement updates'
+  corrections of ``x`` also compress or expand the air spring (else the jitter of the
+  estimate around x = 0 ratchets ``p_c`` up: compressed by every predicted motion, never
+  expanded by the update that undoes it). Why it matters: during a move into High the FP compresses the control chamber
+  to ~15 bar (the restriction cannot bleed it fast enough), after a long hold at High
+  it is back at supply and expands to ~5 bar on the way out; a constant
+  ``(p_sup - p_atm) A_c`` FP force (the model before) made the EKF explain the missing or
+  extra ~0.7 kN with wrong chamber pressures (up to 1.4 bar off). Why a sub-model and
+  not two more filter states: ``p_c`` is not observable from the position beyond what
+  the FP force already is in the acceleration (which ``p1`` competes for), the sub-model
+  is exact up to its parameters, and it relaxes to supply at every hold, so its
+  errors do not accumulate,
+* valve dynamics only as dead times (:class:`ValveDelay`, applied by the observers):
+  a command ``u in [0, 1]`` is a proportional opening, supply conductance ``u C_in``
+  and exhaust conductance ``(1 - u) C_ex`` (ISO 6358, shared helpers in
+  :mod:`hil_runtime.physics`).
 
 State ``x = [p1, p2, m1, m2, x_MP, v_MP]`` (Pa, Pa, kg, kg, m, m/s), inputs
-``u = (sol1, sol2)``. Per chamber (open system, ideal gas, ``T_i = p_i V_i / (m_i R)``,
-the temperature that mass and pressure imply)::
+``u = (sol1, sol2)``, control-chamber sub-state ``cc = [p_c, m_c, V_c]`` (Pa, kg, m^3). Per
+chamber (open system, ideal gas, ``T_i = p_i V_i / (m_i R)``, the temperature that mass
+and pressure imply; the control chamber the same with ``dV_c/dt = -A_c dx_FP/dt``)::
 
     dm_i/dt = q_sup,i - q_exh,i
     dp_i/dt = kappa R / V_i * (T_up q_sup,i - T_up q_exh,i)      (enthalpy flows)
@@ -24,7 +47,7 @@ the temperature that mass and pressure imply)::
 
 with ``T_up`` the temperature of the upstream node of each path (``T_sup`` when
 filling, ``T_i`` when exhausting, ``T_amb`` for back-flow from the exhaust).
-Mechanics: ``M dv/dt = p1 A1 - p2 A2 - p_atm (A1 - A2) - d_f v [- (p_sup - p_atm) A_c]``.
+Mechanics: ``M dv/dt = p1 A1 - p2 A2 - p_atm (A1 - A2) - d_f v [- (p_c - p_atm) A_c]``.
 
 Hybrid modes (seed §3.2 "multiple hybrid states", switched by piston position and
 valve state through the forces):
@@ -41,20 +64,25 @@ Why Euler and not RK4: the right-hand side is piecewise (flow regimes, FP contac
 stops) so the higher order of RK4 is mostly lost at the switching points, and an Euler
 substep costs one evaluation instead of four (this runs inside the 1 kHz loop).
 Stability: the fastest eigenvalue is the pressure/flow pole near equilibrium in the
-laminar band (≈ 2.7e3 1/s for 15 cm^3 dead volume) and the pneumatic spring
-(≈ 600 rad/s); with h = 100 µs, |lambda h| ≈ 0.27 and omega h ≈ 0.06, well inside the
-Euler stability region, so any observer step (10 µs, 100 µs, 1 ms) is stable.
+laminar band (≈ 2.7e3 1/s for 15 cm^3 dead volume; the control chamber's ≈ 2e2 1/s)
+and the pneumatic spring (≈ 600 rad/s, ≈ 800 rad/s with the control chamber's); with
+h = 100 µs, |lambda h| ≈ 0.27 and omega h ≈ 0.08, well inside the Euler stability
+region, so any observer step (10 µs, 100 µs, 1 ms) is stable.
 End-stop impacts are inelastic: a substep that would cross a stop ends on the stop with
 v = 0; a substep that crosses x = 0 from above while the detent forces hold is captured
-at the detent. Pressures are kept in [0.5 p_atm, 1.2 p_sup] and masses so that the
-implied temperature stays in [T_MIN_K, T_MAX_K] (:func:`bound_state`).
+at the detent. The control chamber's work term uses the substep's actual FP volume
+change, along the isentrope to second order (exact across the x = 0 contact and at the
+stops, and no drift when the estimate jitters back and forth). Pressures are kept in
+[0.5 p_atm, 1.2 p_sup] (control chamber [0.5 p_atm, 3 p_sup]; and, after an update,
+|v| <= v_max) and masses so that the implied temperature stays in [T_MIN_K, T_MAX_K]
+(:func:`bound_state`).
 
 The discrete transition Jacobian (:func:`transition_jacobian`) is
 ``F = (I + h J(x_k, u))^n``: the substep Jacobian of the explicit-Euler map, with the
 continuous Jacobian ``J`` (:func:`jacobian`, analytic) frozen at the start of the step
 (one Jacobian per observer step instead of one per substep; exact when n = 1).
 The Dirac-like force jump at the FP contact and the mode switches are not
-differentiated (standard for hybrid EKFs).
+differentiated (standard for hybrid EKFs); ``p_c`` enters as a known input.
 
 All functions take plain floats / small preallocated numpy arrays and allocate
 nothing unless no ``out`` is given.
@@ -90,10 +118,15 @@ MODE_NEUTRAL = 3
 # filling from 293 K supply heats to at most kappa*T_sup ~ 410 K.
 T_MIN_K = 120.0
 T_MAX_K = 600.0
+# Upper bound of the control-chamber pressure, in units of p_sup: the adiabatic
+# compression of the full FP stroke (36.8 -> 20 cm^3 with the default geometry)
+# without any bleed would reach ~2.35 p_sup.
+PC_MAX_REL = 3.0
 
 _K = KAPPA_AIR
 _KR = KAPPA_AIR * R_AIR
 _KM1 = KAPPA_AIR - 1.0
+_KH1 = 0.5 * (KAPPA_AIR + 1.0)  # 2nd-order isentrope coefficient of the control chamber's work term
 
 
 @dataclasses.dataclass
@@ -114,12 +147,14 @@ class GearboxModelParams:
                            doc="chamber-1 volume at x = x_low (dead volume incl. port and pipe)")
     V2_dead: float = param(15e-6, unit="m^3", min=0.0, min_exclusive=True, max=1e-2,
                            doc="chamber-2 volume at x = x_high")
+    Vc_dead: float = param(20e-6, unit="m^3", min=0.0, min_exclusive=True, max=1e-2,
+                           doc="control-chamber volume with the FP at x_high (its smallest volume)")
     m_MP: float = param(1.5, unit="kg", min=0.0, min_exclusive=True, max=100.0,
                         doc="moving mass of the main piston, rod, shift finger and linkage")
     m_FP: float = param(0.25, unit="kg", min=0.0, max=100.0,
                         doc="floating-piston mass (added while in contact, x > 0)")
     p_sup: float = param(9.5e5, unit="Pa", min=1.2e5, max=3e6,
-                         doc="supply pressure (absolute); also the assumed control-chamber pressure")
+                         doc="supply pressure (absolute); also the control chamber's rest pressure")
     T_sup: float = param(293.15, unit="K", min=200.0, max=400.0, doc="supply air temperature")
     p_atm: float = param(P_ATM, unit="Pa", min=5e4, max=1.2e5, doc="ambient (exhaust) pressure, absolute")
     T_amb: float = param(T_AMB, unit="K", min=200.0, max=400.0, doc="ambient and wall temperature")
@@ -128,12 +163,26 @@ class GearboxModelParams:
     C_ex: float = param(1.2e-8, unit="m^3/(s Pa)", min=0.0, max=1e-6,
                         doc="ISO 6358 sonic conductance chamber -> exhaust of a fully closed valve")
     b: float = param(0.3, unit="1", min=0.0, max=0.99, doc="ISO 6358 critical pressure ratio of the valve paths")
+    C_feed: float = param(1.0e-9, unit="m^3/(s Pa)", min=0.0, max=1e-6,
+                          doc="ISO 6358 sonic conductance of the control chamber's fixed restriction to supply "
+                              "(0: a closed air spring)")
+    b_feed: float = param(0.3, unit="1", min=0.0, max=0.99,
+                          doc="ISO 6358 critical pressure ratio of the control chamber's restriction")
     hA1: float = param(0.3, unit="W/K", min=0.0, max=100.0, doc="heat-transfer coefficient x area, chamber 1 wall")
     hA2: float = param(0.3, unit="W/K", min=0.0, max=100.0, doc="heat-transfer coefficient x area, chamber 2 wall")
+    hA_c: float = param(0.3, unit="W/K", min=0.0, max=100.0, doc="heat-transfer coefficient x area, control chamber wall")
     d_f: float = param(150.0, unit="N s/m", min=0.0, max=1e5,
                        doc="viscous friction of the MP (lumps the plant's Coulomb friction)")
+    v_max: float = param(5.0, unit="m/s", min=0.0, min_exclusive=True, max=100.0,
+                         doc="bound on |v| applied by bound_state (physical: ~3.3 m/s over a half stroke)")
     max_substep_s: float = param(1e-4, unit="s", min=1e-7, max=5e-4,
                                  doc="largest explicit-Euler substep inside propagate (stability: <= 5e-4)")
+    valve_delay_on_s: float = param(5.0e-3, unit="s", min=0.0, max=0.05,
+                                    doc="valve dead time + half the opening ramp on energise (datasheet class)")
+    valve_delay_off_s: float = param(4.0e-3, unit="s", min=0.0, max=0.05,
+                                     doc="valve dead time + half the closing ramp on de-energise")
+    valve_ramp_s: float = param(0.0, unit="s", min=0.0, max=0.05,
+                                doc="time for the opening to travel 0 -> 1 after the dead time (0: a step)")
 
     def __post_init__(self) -> None:
         problems = []
@@ -157,6 +206,11 @@ class GearboxModelParams:
 def volumes(mp: GearboxModelParams, x: float) -> tuple[float, float]:
     """Chamber volumes (m^3) at MP position ``x`` (doc: V1 grows with x, V2 shrinks)."""
     return mp.V1_dead + mp.A1 * (x - mp.x_low), mp.V2_dead + mp.A2 * (mp.x_high - x)
+
+
+def control_volume(mp: GearboxModelParams, x: float) -> float:
+    """Control-chamber volume (m^3) at MP position ``x``: the FP at ``max(x, 0)``."""
+    return mp.Vc_dead + mp.A_c * (mp.x_high - (x if x > 0.0 else 0.0))
 
 
 def temperatures(mp: GearboxModelParams, x: Sequence[float]) -> tuple[float, float]:
@@ -227,6 +281,36 @@ def chamber_flows(mp: GearboxModelParams, p: float, t: float, u: float) -> tuple
     return mdot, h
 
 
+def control_flows(mp: GearboxModelParams, pc: float, tc: float) -> tuple[float, float]:
+    """Feed flow into the control chamber (kg/s, signed) and its enthalpy-temperature flow (K kg/s)."""
+    if mp.p_sup >= pc:
+        q = iso6358_mass_flow(mp.p_sup, mp.T_sup, pc, mp.C_feed, mp.b_feed)
+        return q, mp.T_sup * q
+    q = iso6358_mass_flow(pc, tc, mp.p_sup, mp.C_feed, mp.b_feed)  # back into the supply line
+    return -q, -tc * q
+
+
+def control_step(mp: GearboxModelParams, cc: np.ndarray, x_new: float, h: float) -> np.ndarray:
+    """Advance the control-chamber sub-state ``cc = [p_c, m_c, V_c]`` in place by one Euler step.
+
+    ``h`` s of feed flow and wall heat at the start-of-step state, plus the work of the
+    FP's volume change from ``V_c`` to the volume at MP position ``x_new``, then the
+    bounds. The same arithmetic as the control-chamber lines of :func:`propagate`.
+    """
+    pc = float(cc[0])
+    mc = float(cc[1])
+    vo = float(cc[2])
+    vn = control_volume(mp, x_new)
+    tc = pc * vo / (mc * R_AIR)
+    md, hh = control_flows(mp, pc, tc)
+    dv = vn - vo  # work along the isentrope to 2nd order: p (V0/V1)^kappa ~ p (1 - k r + k (k+1)/2 r^2)
+    pc += (h * (_KR * hh + _KM1 * mp.hA_c * (mp.T_amb - tc)) - _K * pc * dv * (1.0 - _KH1 * dv / vo)) / vo
+    mc += h * md
+    cc[0], cc[1] = _clip_pm_bounds(pc, mc, vn, 0.5 * mp.p_atm, PC_MAX_REL * mp.p_sup)
+    cc[2] = vn
+    return cc
+
+
 def _chamber_flows_partials(mp: GearboxModelParams, p: float, t: float, u: float) -> tuple[float, float, float, float, float, float]:
     """(mdot, H, dmdot/dp, dmdot/dT, dH/dp, dH/dT) of :func:`chamber_flows` (p, T independent)."""
     cs = u * mp.C_in
@@ -266,11 +350,12 @@ def _chamber_flows_partials(mp: GearboxModelParams, p: float, t: float, u: float
     return mdot, h, md_p, md_t, h_p, h_t
 
 
-def mech_mode(mp: GearboxModelParams, p1: float, p2: float, x: float, v: float) -> tuple[int, float, float]:
-    """Hybrid mode, net force (N, incl. viscous) and moving mass (kg) at this state."""
+def mech_mode(mp: GearboxModelParams, p1: float, p2: float, x: float, v: float, pc: float) -> tuple[int, float, float]:
+    """Hybrid mode, net force (N, incl. viscous) and moving mass (kg) at this state (``pc``: control chamber)."""
     f_p = p1 * mp.A1 - p2 * mp.A2 - mp.p_atm * (mp.A1 - mp.A2)
+    f_fp = (pc - mp.p_atm) * mp.A_c
     if x > 0.0:
-        f = f_p - (mp.p_sup - mp.p_atm) * mp.A_c - mp.d_f * v
+        f = f_p - f_fp - mp.d_f * v
         m = mp.m_MP + mp.m_FP
     else:
         f = f_p - mp.d_f * v
@@ -279,20 +364,20 @@ def mech_mode(mp: GearboxModelParams, p1: float, p2: float, x: float, v: float) 
         return MODE_LOW, f, m
     if x >= mp.x_high and v >= 0.0 and f >= 0.0:
         return MODE_HIGH, f, m
-    if x == 0.0 and v == 0.0 and f_p > 0.0 and f_p - (mp.p_sup - mp.p_atm) * mp.A_c < 0.0:
+    if x == 0.0 and v == 0.0 and f_p > 0.0 and f_p - f_fp < 0.0:
         return MODE_NEUTRAL, f, m
     return MODE_FREE, f, m
 
 
 def _rates(mp: GearboxModelParams, p1: float, p2: float, m1: float, m2: float, x: float, v: float,
-           u1: float, u2: float) -> tuple[float, float, float, float, float, float, int]:
+           u1: float, u2: float, pc: float) -> tuple[float, float, float, float, float, float, int]:
     v1 = mp.V1_dead + mp.A1 * (x - mp.x_low)
     v2 = mp.V2_dead + mp.A2 * (mp.x_high - x)
     t1 = p1 * v1 / (m1 * R_AIR)
     t2 = p2 * v2 / (m2 * R_AIR)
     md1, h1 = chamber_flows(mp, p1, t1, u1)
     md2, h2 = chamber_flows(mp, p2, t2, u2)
-    mode, f, m = mech_mode(mp, p1, p2, x, v)
+    mode, f, m = mech_mode(mp, p1, p2, x, v, pc)
     if mode == MODE_FREE:
         dx = v
         dv = f / m
@@ -304,9 +389,7 @@ def _rates(mp: GearboxModelParams, p1: float, p2: float, m1: float, m2: float, x
     return dp1, dp2, md1, md2, dx, dv, mode
 
 
-def _clip_pm(mp: GearboxModelParams, p: float, m: float, vol: float) -> tuple[float, float]:
-    lo = 0.5 * mp.p_atm
-    hi = 1.2 * mp.p_sup
+def _clip_pm_bounds(p: float, m: float, vol: float, lo: float, hi: float) -> tuple[float, float]:
     if p < lo:
         p = lo
     elif p > hi:
@@ -320,6 +403,10 @@ def _clip_pm(mp: GearboxModelParams, p: float, m: float, vol: float) -> tuple[fl
     return p, m
 
 
+def _clip_pm(mp: GearboxModelParams, p: float, m: float, vol: float) -> tuple[float, float]:
+    return _clip_pm_bounds(p, m, vol, 0.5 * mp.p_atm, 1.2 * mp.p_sup)
+
+
 # --------------------------------------------------------------------------- public API
 
 
@@ -330,29 +417,32 @@ def n_substeps(mp: GearboxModelParams, dt: float) -> int:
     return max(1, math.ceil(dt / mp.max_substep_s - 1e-9))
 
 
-def f(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], out: np.ndarray | None = None) -> np.ndarray:
-    """Continuous dynamics dx/dt (seed eq. 1 state) into ``out`` (shape (6,))."""
+def f(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], cc: Sequence[float],
+      out: np.ndarray | None = None) -> np.ndarray:
+    """Continuous dynamics dx/dt (seed eq. 1 state) into ``out`` (shape (6,)); ``cc`` held."""
     if out is None:
         out = np.empty(6)
     r = _rates(mp, float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]),
-               _sat(u[0]), _sat(u[1]))
+               _sat(u[0]), _sat(u[1]), float(cc[0]))
     out[0], out[1], out[2], out[3], out[4], out[5] = r[:6]
     return out
 
 
-def mode_of(mp: GearboxModelParams, x: Sequence[float]) -> int:
-    """Hybrid mode (MODE_*) at state ``x``."""
-    return mech_mode(mp, float(x[0]), float(x[1]), float(x[4]), float(x[5]))[0]
+def mode_of(mp: GearboxModelParams, x: Sequence[float], cc: Sequence[float]) -> int:
+    """Hybrid mode (MODE_*) at state ``x`` with control-chamber sub-state ``cc``."""
+    return mech_mode(mp, float(x[0]), float(x[1]), float(x[4]), float(x[5]), float(cc[0]))[0]
 
 
-def jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], out: np.ndarray | None = None) -> np.ndarray:
-    """Analytic Jacobian d f / d x (6x6) into ``out`` (mode-aware; the FP force jump is not differentiated)."""
+def jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], cc: Sequence[float],
+             out: np.ndarray | None = None) -> np.ndarray:
+    """Analytic Jacobian d f / d x (6x6) into ``out`` (mode-aware; ``p_c`` a known input,
+    the FP force jump at x = 0 not differentiated)."""
     if out is None:
         out = np.empty((6, 6))
     out.fill(0.0)
     p1, p2, m1, m2, xp, v = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
     u1, u2 = _sat(u[0]), _sat(u[1])
-    mode, _, m = mech_mode(mp, p1, p2, xp, v)
+    mode, _, m = mech_mode(mp, p1, p2, xp, v, float(cc[0]))
     free = mode == MODE_FREE
     vel = v if free else 0.0
     # chamber i: (row p, row m, col p, col m, V, dV/dx, dV/dt per unit v, hA, u)
@@ -387,24 +477,117 @@ def jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], out
 
 
 def propagate(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt: float,
-              out: np.ndarray | None = None) -> np.ndarray:
-    """State after ``dt`` s with ``u`` held: explicit-Euler substeps (module doc). ``out`` may be ``x``."""
+              cc: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """State after ``dt`` s with ``u`` held: explicit-Euler substeps (module doc). ``out`` may be ``x``.
+
+    ``cc = [p_c, m_c, V_c]`` (control chamber) is advanced **in place** along the same substeps.
+    The substep body is :func:`_rates` + Euler + impacts + :func:`_clip_pm` +
+    :func:`control_step`, inlined with the constants bound to locals (this is the
+    observers' hot loop); ``tests`` check it against the plain composition.
+    """
     if out is None:
         out = np.empty(6)
     p1, p2, m1, m2, xp, v = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
+    pc, mc = float(cc[0]), float(cc[1])
     u1, u2 = _sat(u[0]), _sat(u[1])
     n = n_substeps(mp, dt)
     h = dt / n if n else 0.0
+    flow = iso6358_mass_flow
     x_low, x_high = mp.x_low, mp.x_high
-    f_fp = (mp.p_sup - mp.p_atm) * mp.A_c
-    da = mp.A1 - mp.A2
+    A1, A2, A_c = mp.A1, mp.A2, mp.A_c
+    V1d, V2d = mp.V1_dead, mp.V2_dead
+    Vc_top = mp.Vc_dead + A_c * x_high  # control volume with the FP on its shoulder
+    p_sup, T_sup, p_atm, T_amb = mp.p_sup, mp.T_sup, mp.p_atm, mp.T_amb
+    b = mp.b
+    c_feed, b_feed = mp.C_feed, mp.b_feed
+    cs1, cs2 = u1 * mp.C_in, u2 * mp.C_in
+    ce1, ce2 = (1.0 - u1) * mp.C_ex, (1.0 - u2) * mp.C_ex
+    kh1, kh2, khc = _KM1 * mp.hA1, _KM1 * mp.hA2, _KM1 * mp.hA_c
+    d_f = mp.d_f
+    m_free_lo = mp.m_MP
+    m_free_hi = mp.m_MP + mp.m_FP
+    f_atm = p_atm * (A1 - A2)
+    p_lo, p_hi = 0.5 * p_atm, 1.2 * p_sup
+    pc_hi = PC_MAX_REL * p_sup
+    r_tmax, r_tmin = R_AIR * T_MAX_K, R_AIR * T_MIN_K
+    kr, kk = _KR, _K
+    inv_r = 1.0 / R_AIR
+    v1 = V1d + A1 * (xp - x_low)
+    v2 = V2d + A2 * (x_high - xp)
+    vc = float(cc[2])
     for _ in range(n):
-        dp1, dp2, dm1, dm2, dx, dv, _mode = _rates(mp, p1, p2, m1, m2, xp, v, u1, u2)
+        t1 = p1 * v1 * inv_r / m1
+        t2 = p2 * v2 * inv_r / m2
+        tc = pc * vc * inv_r / mc
+        # chamber 1 flows (see chamber_flows)
+        md1 = h1 = 0.0
+        if cs1 > 0.0:
+            if p_sup >= p1:
+                q = flow(p_sup, T_sup, p1, cs1, b)
+                md1 += q
+                h1 += T_sup * q
+            else:
+                q = flow(p1, t1, p_sup, cs1, b)
+                md1 -= q
+                h1 -= t1 * q
+        if ce1 > 0.0:
+            if p1 >= p_atm:
+                q = flow(p1, t1, p_atm, ce1, b)
+                md1 -= q
+                h1 -= t1 * q
+            else:
+                q = flow(p_atm, T_amb, p1, ce1, b)
+                md1 += q
+                h1 += T_amb * q
+        md2 = h2 = 0.0
+        if cs2 > 0.0:
+            if p_sup >= p2:
+                q = flow(p_sup, T_sup, p2, cs2, b)
+                md2 += q
+                h2 += T_sup * q
+            else:
+                q = flow(p2, t2, p_sup, cs2, b)
+                md2 -= q
+                h2 -= t2 * q
+        if ce2 > 0.0:
+            if p2 >= p_atm:
+                q = flow(p2, t2, p_atm, ce2, b)
+                md2 -= q
+                h2 -= t2 * q
+            else:
+                q = flow(p_atm, T_amb, p2, ce2, b)
+                md2 += q
+                h2 += T_amb * q
+        # control chamber feed (see control_flows)
+        if p_sup >= pc:
+            mdc = flow(p_sup, T_sup, pc, c_feed, b_feed)
+            hc = T_sup * mdc
+        else:
+            mdc = -flow(pc, tc, p_sup, c_feed, b_feed)
+            hc = tc * mdc
+        # mechanics and mode (see mech_mode)
+        f_p = p1 * A1 - p2 * A2 - f_atm
+        f_fp = (pc - p_atm) * A_c
+        if xp > 0.0:
+            fn = f_p - f_fp - d_f * v
+            m = m_free_hi
+        else:
+            fn = f_p - d_f * v
+            m = m_free_lo
+        if ((xp <= x_low and v <= 0.0 and fn <= 0.0) or (xp >= x_high and v >= 0.0 and fn >= 0.0)
+                or (xp == 0.0 and v == 0.0 and f_p > 0.0 and f_p - f_fp < 0.0)):
+            dx = dv = 0.0
+        else:
+            dx = v
+            dv = fn / m
+        dp1 = (kr * h1 - kk * p1 * A1 * dx + kh1 * (T_amb - t1)) / v1
+        dp2 = (kr * h2 + kk * p2 * A2 * dx + kh2 * (T_amb - t2)) / v2
+        # Euler substep
         x_old = xp
         p1 += h * dp1
         p2 += h * dp2
-        m1 += h * dm1
-        m2 += h * dm2
+        m1 += h * md1
+        m2 += h * md2
         xp += h * dx
         v += h * dv
         if xp <= x_low:
@@ -417,26 +600,110 @@ def propagate(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt
                 v = 0.0
         elif x_old > 0.0 >= xp:
             # crossing the detent from above: the FP lands on its shoulder; capture if it holds
-            f_p = p1 * mp.A1 - p2 * mp.A2 - mp.p_atm * da
+            f_p = p1 * A1 - p2 * A2 - f_atm
             if f_p > 0.0 and f_p - f_fp < 0.0:
                 xp = 0.0
                 v = 0.0
-        p1, m1 = _clip_pm(mp, p1, m1, mp.V1_dead + mp.A1 * (xp - x_low))
-        p2, m2 = _clip_pm(mp, p2, m2, mp.V2_dead + mp.A2 * (x_high - xp))
+        v1 = V1d + A1 * (xp - x_low)
+        v2 = V2d + A2 * (x_high - xp)
+        # control chamber (see control_step): feed + wall heat, work of the actual FP stroke
+        vcn = Vc_top - A_c * xp if xp > 0.0 else Vc_top
+        dvc = vcn - vc
+        pc += (h * (kr * hc + khc * (T_amb - tc)) - kk * pc * dvc * (1.0 - _KH1 * dvc / vc)) / vc
+        mc += h * mdc
+        vc = vcn
+        # keep p and the implied temperature physical (see _clip_pm)
+        if p1 < p_lo:
+            p1 = p_lo
+        elif p1 > p_hi:
+            p1 = p_hi
+        if p2 < p_lo:
+            p2 = p_lo
+        elif p2 > p_hi:
+            p2 = p_hi
+        if pc < p_lo:
+            pc = p_lo
+        elif pc > pc_hi:
+            pc = pc_hi
+        q = p1 * v1 / r_tmax
+        if not m1 >= q:
+            m1 = q
+        else:
+            q = p1 * v1 / r_tmin
+            if m1 > q:
+                m1 = q
+        q = p2 * v2 / r_tmax
+        if not m2 >= q:
+            m2 = q
+        else:
+            q = p2 * v2 / r_tmin
+            if m2 > q:
+                m2 = q
+        q = pc * vc / r_tmax
+        if not mc >= q:
+            mc = q
+        else:
+            q = pc * vc / r_tmin
+            if mc > q:
+                mc = q
     out[0] = p1
     out[1] = p2
     out[2] = m1
     out[3] = m2
     out[4] = xp
     out[5] = v
+    cc[0] = pc
+    cc[1] = mc
+    cc[2] = vc
     return out
 
 
-def transition_jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt: float,
-                        out: np.ndarray | None = None, work: np.ndarray | None = None) -> np.ndarray:
-    """Discrete transition Jacobian ``F = (I + h J(x))^n`` of :func:`propagate` (6x6).
+def propagate_reference(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt: float,
+                        cc: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Same as :func:`propagate` as the plain composition of the helpers (for tests).
 
-    ``work``: optional preallocated (3, 6, 6) scratch array (no allocation if given).
+    Returns ``(x_new, cc_new)``; the inputs are not modified.
+    """
+    p1, p2, m1, m2, xp, v = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
+    ccn = np.array([float(cc[0]), float(cc[1]), float(cc[2])])
+    u1, u2 = _sat(u[0]), _sat(u[1])
+    n = n_substeps(mp, dt)
+    h = dt / n if n else 0.0
+    for _ in range(n):
+        f_fp = (ccn[0] - mp.p_atm) * mp.A_c
+        dp1, dp2, dm1, dm2, dx, dv, _mode = _rates(mp, p1, p2, m1, m2, xp, v, u1, u2, float(ccn[0]))
+        x_old = xp
+        p1 += h * dp1
+        p2 += h * dp2
+        m1 += h * dm1
+        m2 += h * dm2
+        xp += h * dx
+        v += h * dv
+        if xp <= mp.x_low:
+            xp = mp.x_low
+            v = 0.0 if v < 0.0 else v
+        elif xp >= mp.x_high:
+            xp = mp.x_high
+            v = 0.0 if v > 0.0 else v
+        elif x_old > 0.0 >= xp:
+            f_p = p1 * mp.A1 - p2 * mp.A2 - mp.p_atm * (mp.A1 - mp.A2)
+            if f_p > 0.0 and f_p - f_fp < 0.0:
+                xp = 0.0
+                v = 0.0
+        control_step(mp, ccn, xp, h)
+        v1, v2 = volumes(mp, xp)
+        p1, m1 = _clip_pm(mp, p1, m1, v1)
+        p2, m2 = _clip_pm(mp, p2, m2, v2)
+    return np.array([p1, p2, m1, m2, xp, v]), ccn
+
+
+def transition_jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt: float,
+                        cc: Sequence[float], out: np.ndarray | None = None,
+                        work: np.ndarray | None = None) -> np.ndarray:
+    """Discrete transition Jacobian ``F = (I + h J(x, cc))^n`` of :func:`propagate` (6x6).
+
+    Call it *before* :func:`propagate` (which advances ``cc``). ``work``: optional
+    preallocated (3, 6, 6) scratch array (no allocation if given).
     """
     if out is None:
         out = np.empty((6, 6))
@@ -449,7 +716,7 @@ def transition_jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[
         return out
     h = dt / n
     base = work[0]
-    jacobian(mp, x, u, out=base)
+    jacobian(mp, x, u, cc, out=base)
     base *= h
     base.flat[::7] += 1.0  # I + h J
     if n == 1:
@@ -475,7 +742,10 @@ def transition_jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[
 
 
 def bound_state(mp: GearboxModelParams, x: np.ndarray) -> np.ndarray:
-    """Clip in place: position to the stops, pressures to [0.5 p_atm, 1.2 p_sup], masses so T_i in [T_MIN_K, T_MAX_K]."""
+    """Clip in place: position to the stops, |v| <= v_max, pressures to [0.5 p_atm, 1.2 p_sup], masses so T_i in [T_MIN_K, T_MAX_K]."""
+    v = float(x[5])
+    if not -mp.v_max <= v <= mp.v_max:
+        x[5] = mp.v_max if v > 0.0 else -mp.v_max
     xp = float(x[4])
     if xp < mp.x_low:
         xp = mp.x_low
@@ -503,6 +773,18 @@ def rest_state(mp: GearboxModelParams, position_m: float, out: np.ndarray | None
     return out
 
 
+def control_rest_state(mp: GearboxModelParams, position_m: float, out: np.ndarray | None = None) -> np.ndarray:
+    """``[p_sup, m_c, V_c]``: the control chamber at rest (fed to supply pressure, ambient temperature)."""
+    if out is None:
+        out = np.empty(3)
+    xp = min(max(float(position_m), mp.x_low), mp.x_high)
+    vc = control_volume(mp, xp)
+    out[0] = mp.p_sup
+    out[1] = mp.p_sup * vc / (R_AIR * mp.T_amb)
+    out[2] = vc
+    return out
+
+
 def _sat(u: float) -> float:
     u = float(u)
     if u <= 0.0 or u != u:
@@ -520,17 +802,126 @@ __all__ = [
     "MODE_NEUTRAL",
     "T_MIN_K",
     "T_MAX_K",
+    "PC_MAX_REL",
     "volumes",
+    "control_volume",
     "temperatures",
     "iso6358_flow_partials",
     "chamber_flows",
+    "control_flows",
+    "control_step",
     "mech_mode",
     "mode_of",
     "n_substeps",
     "f",
     "jacobian",
     "propagate",
+    "propagate_reference",
     "transition_jacobian",
     "bound_state",
     "rest_state",
+    "control_rest_state",
+    "ValveDelay",
 ]
+
+
+class ValveDelay:
+    """The valves' dynamics in the control model: dead time, then an opening ramp.
+
+    On/off solenoids start to switch on ``delay_on`` after a rising edge and off
+    ``delay_off`` after a falling edge. With ``delay_on >= delay_off`` the target opening
+    is ``min(u(t - delay_on), u(t - delay_off))`` per channel (a pulse shorter than the
+    difference vanishes, as on a real valve: its switch-off overtakes its switch-on);
+    ``max`` when ``delay_on < delay_off``. ``min``/``max`` also pass proportional
+    commands through. After the dead time the opening travels towards the target at
+    ``1 / ramp`` per second (armature stroke; ``ramp = 0``: a step), and :meth:`step`
+    returns the **mean opening over the step** (what the flows integrate, since the
+    model holds the command over a step).
+
+    The command history is a preallocated ring of (time, command) entries written only
+    when the command changes, with room for a change every quarter of the nominal step
+    over the longest delay (a smaller step that toggles every tick for longer than that
+    would see its oldest changes forgotten: the oldest kept one is used).
+    """
+
+    def __init__(self, n_channels: int, delay_on_s: float, delay_off_s: float, dt_s: float,
+                 ramp_s: float = 0.0) -> None:
+        self.delay_on = float(delay_on_s)
+        self.delay_off = float(delay_off_s)
+        self.ramp = float(ramp_s)
+        n = int(math.ceil(4.0 * max(self.delay_on, self.delay_off) / max(dt_s, 1e-9))) + 8
+        self._t = np.full(n, -math.inf)
+        self._u = np.zeros((n, n_channels))
+        self._head = -1
+        self._now = 0.0
+        self._open = [0.0] * n_channels  # opening at _now (ramp state)
+        self.target = np.zeros(n_channels)  # opening the valves travel towards (after the dead time)
+        self.out = np.zeros(n_channels)
+
+    def reset(self, u0: float = 0.0) -> None:
+        """Forget the history: the valves have held ``u0`` forever."""
+        self._t.fill(-math.inf)
+        self._u.fill(u0)
+        self._head = -1
+        self._now = 0.0
+        for c in range(len(self._open)):
+            self._open[c] = u0
+        self.target.fill(u0)
+        self.out.fill(u0)
+
+    def _at(self, t: float) -> np.ndarray:
+        """Command in force at time t (the newest entry not after t; the oldest if none)."""
+        n = self._t.shape[0]
+        i = self._head
+        for _ in range(n):
+            if self._t[i] <= t:
+                return self._u[i]
+            i = (i - 1) % n
+        return self._u[(self._head + 1) % n]
+
+    def step(self, u, dt_s: float) -> np.ndarray:
+        """Record ``u`` as commanded now, return the mean effective opening over the next ``dt_s``, advance."""
+        nc = self.out.shape[0]
+        head = self._head
+        changed = head < 0
+        if not changed:
+            last = self._u[head]
+            for c in range(nc):
+                if float(u[c]) != last[c]:
+                    changed = True
+                    break
+        if changed:
+            head = (head + 1) % self._t.shape[0]
+            self._head = head
+            self._t[head] = self._now
+            row = self._u[head]
+            for c in range(nc):
+                row[c] = u[c]
+        tg = self.target
+        if self.delay_on == 0.0 and self.delay_off == 0.0:
+            tg[:] = self._u[head]
+        else:
+            a = self._at(self._now - self.delay_on)
+            b = self._at(self._now - self.delay_off)
+            if self.delay_on >= self.delay_off:
+                np.minimum(a, b, out=tg)
+            else:
+                np.maximum(a, b, out=tg)
+        out = self.out
+        opening = self._open
+        travel = dt_s / self.ramp if self.ramp > 0.0 else math.inf
+        for c in range(nc):
+            o0 = opening[c]
+            g = float(tg[c])
+            d = g - o0
+            ad = d if d >= 0.0 else -d
+            if ad <= travel:  # reaches the target within the step, after a fraction fr of it
+                fr = ad / travel
+                out[c] = fr * 0.5 * (o0 + g) + (1.0 - fr) * g
+                opening[c] = g
+            else:
+                o1 = o0 + travel if d > 0.0 else o0 - travel
+                out[c] = 0.5 * (o0 + o1)
+                opening[c] = o1
+        self._now += dt_s
+        return out

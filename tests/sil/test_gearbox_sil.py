@@ -118,7 +118,8 @@ def test_frame_log_reads_back_and_decodes_with_cantools(shipped, tmp_path):
     r = subprocess.run([sys.executable, "-m", "cantools", "decode", str(REPO / "dbc" / "gearbox.dbc")],
                        stdin=log.open(), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert "Unknown" not in r.stdout
+    assert "Unknown frame id" not in r.stdout
+    assert r.stdout.count(" ::") == 3000  # every line decoded
     for name in ("ActuatorPosition(", "ValveCommand(", "GearRequest(", "RuntimeStatus("):
         assert name in r.stdout
 
