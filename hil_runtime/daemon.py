@@ -87,8 +87,7 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
                     continue
                 msgs.append(m)
             t4 = perf()
-            rec.record(core, period_err_us, (t4 - t0) * 1e6,
-                       ((t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, (t4 - t3) * 1e6))
+            rec.record(core, period_err_us, (t0, t1, t2, t3, t4))
             for m in msgs:
                 flog.frame(m)
             if config.logging.signals:

@@ -92,8 +92,9 @@ class Recorder:
             r[idx[k]] = v
         self._pending.clear()
 
-    def record(self, core: RuntimeCore, period_err_us: float = 0.0, step_us: float = math.nan,
-               stage_us: tuple[float, float, float, float] = (math.nan,) * 4) -> None:
+    def record(self, core: RuntimeCore, period_err_us: float = 0.0,
+               stamps: tuple[float, float, float, float, float] | None = None) -> None:
+        """One tick. ``stamps``: perf-counter seconds before rx, after rx, observer, controller and tx."""
         r = self.ticks.row()
         est = core.observer.estimate
         r[0] = core.t_s
@@ -109,8 +110,13 @@ class Recorder:
         r[9] = core.setpoint
         r[10] = 1.0 if core.enable else 0.0
         r[11] = period_err_us
-        r[12] = step_us
-        r[13], r[14], r[15], r[16] = stage_us
+        if stamps is not None:
+            t0, t1, t2, t3, t4 = stamps
+            r[12] = (t4 - t0) * 1e6
+            r[13] = (t1 - t0) * 1e6
+            r[14] = (t2 - t1) * 1e6
+            r[15] = (t3 - t2) * 1e6
+            r[16] = (t4 - t3) * 1e6
 
     def window_s(self) -> float:
         t = self.ticks.col("t_s")

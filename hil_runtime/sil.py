@@ -30,6 +30,7 @@ from sim_ecu.ecu import EcuCore
 from .core import RuntimeCore
 from .framelog import FrameLog
 from .recorder import Recorder, build_report
+from .rt import drain
 from .scenario import Scenario, Supervisor, setpoint_choices
 
 
@@ -46,15 +47,6 @@ def build_plugins(config: Any, seed: int | None = None):
 def gear_names(config: Any) -> dict[int, str]:
     sp = config.frames.setpoint
     return {v: k for k, v in setpoint_choices(config.db, sp.message, sp.signal).items()}
-
-
-def _drain(bus: can.BusABC, out: list) -> list:
-    out.clear()
-    while True:
-        msg = bus.recv(timeout=0)
-        if msg is None:
-            return out
-        out.append((msg.arbitration_id, bytes(msg.data), msg.is_extended_id))
 
 
 def _send(bus: can.BusABC, frames: list[tuple[int, bytes]], t_s: float, flog: FrameLog | None) -> None:
@@ -98,10 +90,10 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
     try:
         for k in range(n_ticks):
             t = k * dt
-            _send(ecu_bus, ecu.step(t, _drain(ecu_bus, buf_ecu)), t, flog)
+            _send(ecu_bus, ecu.step(t, drain(ecu_bus, buf_ecu)), t, flog)
             _send(bench_bus, sup.step(t), t, flog)
             t0 = perf()
-            frames = _drain(hil_bus, buf_hil)
+            frames = drain(hil_bus, buf_hil)
             core.rx(t, frames)
             t1 = perf()
             core.observe()
@@ -111,7 +103,7 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
             tx = core.tx()
             _send(hil_bus, tx, t, flog)
             t4 = perf()
-            rec.record(core, 0.0, (t4 - t0) * 1e6, ((t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, (t4 - t3) * 1e6))
+            rec.record(core, 0.0, (t0, t1, t2, t3, t4))
     finally:
         wall = perf() - wall0
         for b in (ecu_bus, hil_bus):
