@@ -12,18 +12,33 @@ bytes from :class:`TxFrame`.
 * A received frame is checked in the order length -> CRC -> counter -> range;
   the first failure rejects it, is counted by reason, and leaves the last good
   values untouched (opendbc's parser does the same).
+
+Fast path: at construction each frame compiles its message layout (bit
+positions, scaling, limits, SI factors, counter and CRC) into one generated
+Python function for :meth:`TxFrame.encode` and one for :meth:`RxFrame.check`
+(all raw values packed into one int, ``int.to_bytes`` / ``int.from_bytes``,
+table-driven CRC8). It reproduces the cantools path bit for bit, including
+cantools' rounding and range tolerance; any call it does not handle the normal
+way (a missing, non-finite or out-of-range value, an unusual argument type, a
+forced counter that is not an int) is handed to the cantools path, so errors
+and corner cases are the cantools path's own. Messages the fast path cannot
+represent (big-endian, multiplexed, float signals, > 8 bytes, ...; see
+:func:`fast_path_problem`) always use the cantools path. ``fast`` on a frame
+says which path it uses; ``fast=False`` at construction forces the cantools path.
 """
 
 from __future__ import annotations
 
 import enum
+import functools
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import cantools
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+from cantools.database.conversion import IdentityConversion, LinearConversion
 
 from .errors import CodecError
 
@@ -180,10 +195,316 @@ def period_s(message: Message) -> float | None:
     return ct * 1e-3 if ct else None
 
 
+# --------------------------------------------------------------------------- E2E CRC
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    """Table of a non-reflected CRC8: entry i is i shifted through the polynomial 8 times."""
+    table = []
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = ((c << 1) ^ poly) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table.append(c)
+    return tuple(table)
+
+
+#: AUTOSAR CRC8 (polynomial 0x2F, init 0xFF, xor-out 0xFF, not reflected), as ``crccheck.crc.Crc8Autosar``.
+CRC8_AUTOSAR_TABLE: tuple[int, ...] = _crc8_table(0x2F)
+
+
+def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
+    """AUTOSAR E2E profile 2 CRC8 of ``payload[1:]`` followed by the data id byte.
+
+    Equals ``cantools.autosar.end_to_end.compute_profile2_crc(payload, data_id)``
+    for ``len(payload) >= 2`` and ``0 <= data_id <= 255``.
+    """
+    t = CRC8_AUTOSAR_TABLE
+    crc = 0xFF
+    for b in payload[1:]:
+        crc = t[crc ^ b]
+    return t[crc ^ data_id] ^ 0xFF
+
+
+def _crc_expr(data: str, length: int, data_id: int) -> str:
+    """Unrolled source of :func:`profile2_crc` over ``data[1:length]`` (``_T`` = the table)."""
+    e = "0xFF"
+    for i in range(1, length):
+        e = f"_T[{e} ^ {data}[{i}]]"
+    return f"_T[{e} ^ {data_id}] ^ 0xFF"
+
+
+# --------------------------------------------------------------------------- fast path layout
+
+
+class _Fallback(Exception):
+    """Raised inside a generated encoder: hand this call to the cantools path."""
+
+
+def _is_num(x: Any) -> bool:
+    return type(x) in (int, float) and math.isfinite(x)
+
+
+def _limit_ok(signal: Any, lo: int, hi: int) -> bool:
+    """cantools' strict range check passes for every raw value lo..hi of an identity signal."""
+    tol = abs(signal.conversion.scale) * 1e-6
+    return (signal.minimum is None or signal.minimum - tol <= lo) and (
+        signal.maximum is None or signal.maximum + tol >= hi
+    )
+
+
+def fast_path_problem(message: Message) -> str | None:
+    """Why a message cannot use the compiled fast path; None if it can.
+
+    The fast path covers classic little-endian frames of at most 8 bytes with
+    integer (scaled) signals: no multiplexing, containers, float signals or
+    big-endian signals, and an identity-scaled unsigned alive counter and CRC.
+    """
+    if message.is_container:
+        return "container message"
+    if message.is_multiplexed():
+        return "multiplexed message"
+    if message.length > 8:
+        return f"{message.length} bytes > 8"
+    for s in message.signals:
+        where = f"signal {s.name}"
+        if s.byte_order != "little_endian":
+            return f"{where} is big-endian"
+        if s.is_float or s.conversion.is_float:
+            return f"{where} is a float"
+        if s.length < 1 or s.start < 0 or s.start + s.length > 8 * message.length:
+            return f"{where} lies outside the payload"
+        if not (_is_num(s.conversion.scale) and _is_num(s.conversion.offset)) or s.conversion.scale == 0:
+            return f"{where} has an unusual scale/offset"
+        if any(x is not None and not _is_num(x) for x in (s.minimum, s.maximum)):
+            return f"{where} has an unusual minimum/maximum"
+    data_id = e2e_data_id(message)
+    if data_id is not None:
+        if not 0 <= data_id <= 255:
+            return f"E2E data id {data_id} is not a byte"
+        crc = message.get_signal_by_name(CRC_SIGNAL)
+        if type(crc.conversion) is not IdentityConversion or crc.is_signed or not _limit_ok(crc, 0, 0):
+            return f"signal {CRC_SIGNAL} is not a plain unsigned byte that may be 0"
+    ctr = counter_signal(message)
+    if ctr is not None:
+        if type(ctr.conversion) is not IdentityConversion or ctr.is_signed:
+            return f"counter {ctr.name} is not a plain unsigned integer"
+        if not _limit_ok(ctr, 0, (1 << ctr.length) - 1):
+            return f"counter {ctr.name} range is narrower than its bits"
+    return None
+
+
+def _encode_kind(signal: Any) -> tuple[str, Any]:
+    """Source of cantools' ``numeric_scaled_to_raw(v)`` for this signal, or a callable to call.
+
+    Decided by the function cantools will actually run (a NamedSignalConversion
+    binds its inner conversion's method), so the result is bit for bit the same.
+    """
+    fn = signal.conversion.numeric_scaled_to_raw
+    impl = getattr(fn, "__func__", None)
+    owner = getattr(fn, "__self__", None)
+    if impl is IdentityConversion.numeric_scaled_to_raw and not owner.is_float:
+        return "round(v)", None
+    if (
+        impl is LinearConversion.numeric_scaled_to_raw
+        and not owner.is_float
+        and _is_num(owner.scale)
+        and _is_num(owner.offset)
+    ):
+        return f"round((v - {owner.offset!r}) / {owner.scale!r})", None
+    return "", fn
+
+
+def _decode_kind(signal: Any, raw: str) -> tuple[str, Any]:
+    """Source of cantools' ``raw_to_scaled(raw, decode_choices=False)``, or a callable to call."""
+    conv = signal.conversion
+    inner = getattr(conv, "_conversion", None) if conv.choices else conv
+    if type(inner) is IdentityConversion:
+        return raw, None
+    if type(inner) in (LinearConversion, cantools.database.conversion.LinearIntegerConversion) and (
+        _is_num(inner.scale) and _is_num(inner.offset)
+    ):
+        return f"{raw} * {inner.scale!r} + {inner.offset!r}", None
+    return "", conv.raw_to_scaled
+
+
+def _num(x: float) -> str:
+    """A float/int as source (infinities via the ``_INF`` global)."""
+    if x == math.inf:
+        return "_INF"
+    if x == -math.inf:
+        return "(-_INF)"
+    return repr(x)
+
+
+@functools.lru_cache(maxsize=256)
+def _compile(src: str) -> Any:
+    return compile(src, "<hil_runtime.codec fast path>", "exec")
+
+
+def _make(src: str, name: str, ns: dict[str, Any]) -> Callable[..., Any]:
+    ns = {"_T": CRC8_AUTOSAR_TABLE, "_INF": math.inf, "_isfinite": math.isfinite, **ns}
+    exec(_compile(src), ns)  # noqa: S102 - source generated here from the DBC's numbers only
+    return ns[name]
+
+
+def _build_encoder(tx: TxFrame) -> tuple[Callable[..., bytes], str]:
+    """Generate ``encode(self, values_si, counter, corrupt_crc)`` for one message (see module doc)."""
+    m = tx.message
+    sigs = {s.name: s for s in m.signals}
+    ns: dict[str, Any] = {}
+    slow = "return self._encode_slow(values_si, counter, corrupt_crc)"
+    # inside the try: leave it by raising, so the cantools path runs once, outside any handler
+    bail = "raise _Fallback"
+    ns["_Fallback"] = _Fallback
+    out = ["def encode(self, values_si, counter, corrupt_crc):"]
+    if not tx.e2e:
+        out.append(f"    if corrupt_crc: {slow}")
+    if tx.counter_name is None:
+        out.append(f"    if counter is not None: {slow}")
+    out += ["    sat = self.saturate", "    w = 0", "    try:"]
+    for i, ((name, factor), (sat_lo, sat_hi)) in enumerate(zip(tx._factors, tx._limits)):
+        s = sigs[name]
+        conv = s.conversion
+        expr, fn = _encode_kind(s)
+        out.append(f"        v = values_si[{name!r}] / {factor!r}")
+        # non-finite: round() raises (-> cantools path, which names the error); only a
+        # clamp (saturate) or a conversion cantools runs itself could hide it
+        if fn is not None:
+            out.append(f"        if not _isfinite(v): {bail}")
+        if s.minimum is not None or s.maximum is not None:
+            out.append("        if sat:")
+            if fn is None:
+                out.append(f"            if not _isfinite(v): {bail}")
+            out.append(f"            if v < {_num(sat_lo)}: v = {_num(sat_lo)}\n"
+                       f"            elif v > {_num(sat_hi)}: v = {_num(sat_hi)}")
+        if fn is not None:
+            ns[f"_s2r{i}"] = fn
+            expr = f"_s2r{i}(v)"
+        out.append(f"        r = {expr}")
+        # cantools' strict range check (skipped when the raw value is in the value table)
+        lo = s.minimum - abs(conv.scale) * 1e-6 if s.minimum is not None else -math.inf
+        hi = s.maximum + abs(conv.scale) * 1e-6 if s.maximum is not None else math.inf
+        choices = conv.choices
+        rng = f"{_num(lo)} <= v <= {_num(hi)}"
+        if choices:
+            ns[f"_ch{i}"] = choices
+            out.append(f"        if not ({rng}) and r not in _ch{i}: {bail}")
+        elif s.minimum is not None or s.maximum is not None:
+            out.append(f"        if not ({rng}): {bail}")
+        # the raw value must fit its bits (else bitstruct raises); provably so for a finite
+        # range, a monotonic conversion and value-table entries inside the bits
+        rmin, rmax = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+        fits = False
+        if fn is None and math.isfinite(lo) and math.isfinite(hi):
+            ends = [eval(expr, {}, {"v": x}) for x in (lo, hi)]  # noqa: S307 - same source, our numbers
+            fits = rmin <= min(ends) and max(ends) <= rmax and all(rmin <= k <= rmax for k in (choices or ()))
+        if not fits:
+            out.append(f"        if not {rmin} <= r <= {rmax}: {bail}")
+        mask = (1 << s.length) - 1
+        term = f"(r & {mask})" if s.is_signed else "r"
+        out.append(f"        w |= {term} << {s.start}" if s.start else f"        w |= {term}")
+    out += ["    except Exception:  # _Fallback or anything odd about the values", "        w = None",
+            f"    if w is None: {slow}", f"    if len(values_si) != {len(tx._factors)}: {slow}"]
+    if tx.counter_name is not None:
+        ctr = sigs[tx.counter_name]
+        mod = tx._counter_mod
+        out += [
+            "    if counter is None:",
+            "        c = self.counter",
+            "        if c is None: counter = 0",
+            f"        elif type(c) is int: counter = (c + 1) % {mod}",
+            f"        else: {slow}",
+            f"    elif type(counter) is not int or not 0 <= counter < {mod}: {slow}",
+            "    self.counter = counter",
+            f"    w |= counter << {ctr.start}",
+        ]
+    n = tx.length
+    if tx.e2e:
+        out += [
+            f"    b = w.to_bytes({n}, 'little')",
+            f"    crc = {_crc_expr('b', n, tx.data_id)}",
+            "    if corrupt_crc: crc ^= 0xFF",
+            f"    return (w | crc).to_bytes({n}, 'little')",
+        ]
+    else:
+        out.append(f"    return w.to_bytes({n}, 'little')")
+    src = "\n".join(out) + "\n"
+    return _make(src, "encode", ns), src
+
+
+def _build_checker(rx: RxFrame) -> tuple[Callable[..., RejectReason | None], str]:
+    """Generate ``check(self, data)`` (the part before counting) for one message (see module doc)."""
+    m = rx.message
+    sigs = {s.name: s for s in m.signals}
+    ns: dict[str, Any] = {"_LENGTH": RejectReason.length, "_CRC": RejectReason.crc,
+                          "_COUNTER": RejectReason.counter, "_RANGE": RejectReason.range}
+    n = rx.length
+    out = [
+        "def check(self, data):",
+        "    t = type(data)",
+        "    if t is not bytes and t is not bytearray: return self._check_slow(data)",
+        f"    if len(data) != {n}: return _LENGTH",
+    ]
+    if rx.e2e:
+        out.append(f"    if data[0] != {_crc_expr('data', n, rx.data_id)}: return _CRC")
+    out.append("    w = int.from_bytes(data, 'little')")
+    # decode every value first (as cantools does, before the counter check) ...
+    values, checks, generic = [], [], False
+    for i, (name, lo, hi, factor) in enumerate(rx._limits):
+        s = sigs[name]
+        mask = (1 << s.length) - 1
+        raw = f"((w >> {s.start}) & {mask})" if s.start else f"(w & {mask})"
+        if s.is_signed:
+            sign = 1 << (s.length - 1)
+            raw = f"(({raw} ^ {sign}) - {sign})"
+        expr, fn = _decode_kind(s, f"r{i}")
+        if fn is not None:
+            ns[f"_r2s{i}"] = fn
+            expr, generic = f"_r2s{i}(r{i}, False)", True
+        if expr == f"r{i}":  # identity: the raw int is the value
+            values.append(f"    v{i} = {raw}")
+        else:
+            values.append(f"    r{i} = {raw}")
+            values.append(f"    v{i} = {expr}")
+        # ... range: skipped when every raw value of the bits is provably inside (monotonic conversion)
+        rmin, rmax = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
+        inside = fn is None and all(lo <= eval(expr, {}, {f"r{i}": r}) <= hi for r in (rmin, rmax))  # noqa: S307
+        if not inside:
+            checks.append(f"    if not {_num(lo)} <= v{i} <= {_num(hi)}: return _RANGE")
+    if generic:  # a conversion cantools runs itself may raise: undecodable = out of range, counter untouched
+        out.append("    try:")
+        out += ["    " + line for line in values]
+        out += ["    except Exception:", "        return _RANGE"]
+    else:
+        out += values
+    if rx.counter_name is not None:
+        ctr = sigs[rx.counter_name]
+        mod = rx._counter_mod
+        out += [
+            f"    new = (w >> {ctr.start}) & {mod - 1}",
+            "    last = self.last_counter",
+            "    if last is not None:",
+            f"        delta = (new - last) % {mod}",
+            "        if delta == 0: return _COUNTER",
+            "        if delta > self.max_delta_counter:",
+            "            self.last_counter = new",
+            "            return _COUNTER",
+            "    self.last_counter = new",
+        ]
+    out += checks
+    out.append("    values = self.values")
+    for i, (name, _, _, factor) in enumerate(rx._limits):
+        out.append(f"    values[{name!r}] = v{i} * {factor!r}")
+    out += ["    self.rx_count += 1", "    return None"]
+    src = "\n".join(out) + "\n"
+    return _make(src, "check", ns), src
+
+
 class _FrameBase:
     """What TxFrame and RxFrame share: message lookup, E2E and counter layout, SI factors."""
 
-    def __init__(self, db: Database, message_name: str) -> None:
+    def __init__(self, db: Database, message_name: str, fast: bool) -> None:
         self.message = get_message(db, message_name)
         self.name = self.message.name
         self.frame_id: int = self.message.frame_id
@@ -202,6 +523,15 @@ class _FrameBase:
         self._factors: tuple[tuple[str, float], ...] = tuple(
             (s.name, signal_unit_factor(self.message, s)) for s in self.message.signals if s.name not in handled
         )
+        #: why this frame uses the cantools path (None: it uses the fast path).
+        self.fast_problem: str | None = fast_path_problem(self.message) if fast else "fast=False"
+        self._fast_fn: Callable[..., Any] | None = None  # generated by the subclass
+        self._fast_src = ""
+
+    @property
+    def fast(self) -> bool:
+        """True if this frame uses the compiled fast path, False for the cantools path."""
+        return self._fast_fn is not None
 
 
 # --------------------------------------------------------------------------- transmit
@@ -212,10 +542,12 @@ class TxFrame(_FrameBase):
 
     :param saturate: clamp values to the DBC [min, max] instead of raising
         (for monitoring frames, whose estimates may leave the nominal range).
+    :param fast: use the compiled fast path where the message allows it
+        (:attr:`fast` tells); False forces the cantools path (same bytes, slower).
     """
 
-    def __init__(self, db: Database, message_name: str, *, saturate: bool = False) -> None:
-        super().__init__(db, message_name)
+    def __init__(self, db: Database, message_name: str, *, saturate: bool = False, fast: bool = True) -> None:
+        super().__init__(db, message_name, fast)
         self.saturate = saturate
         sigs = {s.name: s for s in self.message.signals}
         self._limits = tuple(
@@ -229,6 +561,8 @@ class TxFrame(_FrameBase):
         self._expected = frozenset(self.signals)
         #: counter value of the last encoded frame (None before the first).
         self.counter: int | None = None
+        if self.fast_problem is None:
+            self._fast_fn, self._fast_src = _build_encoder(self)
 
     @property
     def next_counter(self) -> int:
@@ -247,6 +581,13 @@ class TxFrame(_FrameBase):
         :param corrupt_crc: send a wrong CRC (fault injection; E2E messages only).
         :raises CodecError: missing/unknown signal, non-finite or out-of-range value.
         """
+        fn = self._fast_fn
+        if fn is not None:
+            return fn(self, values_si, counter, corrupt_crc)  # hands unusual calls to _encode_slow
+        return self._encode_slow(values_si, counter, corrupt_crc)
+
+    def _encode_slow(self, values_si: Mapping[str, float], counter: int | None, corrupt_crc: bool) -> bytes:
+        """The cantools path: the reference behaviour of :meth:`encode`."""
         buf = self._buf
         limits = self._limits
         try:
@@ -306,12 +647,20 @@ class RxFrame(_FrameBase):
 
     :param max_delta_counter: largest accepted counter step (1 = no frame may be lost).
     :param monitor_only: a frame recorded for validation but never fed to control.
+    :param fast: use the compiled fast path where the message allows it
+        (:attr:`fast` tells); False forces the cantools path (same results, slower).
     """
 
     def __init__(
-        self, db: Database, message_name: str, max_delta_counter: int = 1, *, monitor_only: bool = False
+        self,
+        db: Database,
+        message_name: str,
+        max_delta_counter: int = 1,
+        *,
+        monitor_only: bool = False,
+        fast: bool = True,
     ) -> None:
-        super().__init__(db, message_name)
+        super().__init__(db, message_name, fast)
         if self._counter_mod and not 1 <= max_delta_counter < self._counter_mod:
             raise CodecError(f"{self.name}: max_delta_counter {max_delta_counter} out of range 1..{self._counter_mod - 1}")
         self.max_delta_counter = max_delta_counter
@@ -331,6 +680,8 @@ class RxFrame(_FrameBase):
             hi = s.maximum + tol if s.maximum is not None else math.inf
             limits.append((s.name, lo, hi, signal_unit_factor(self.message, s)))
         self._limits = tuple(limits)
+        if self.fast_problem is None:
+            self._fast_fn, self._fast_src = _build_checker(self)
 
     def reset(self) -> None:
         """Forget the counter sequence: the next frame is accepted whatever its counter."""
@@ -338,12 +689,14 @@ class RxFrame(_FrameBase):
 
     def check(self, data: bytes | bytearray) -> RejectReason | None:
         """Check and decode one payload; None on success, else the reason (also counted here)."""
-        reason = self._check(data)
+        fn = self._fast_fn
+        reason = fn(self, data) if fn is not None else self._check_slow(data)  # fast: unusual types go slow
         if reason is not None:
             self.rejected.add(reason)
         return reason
 
-    def _check(self, data: Any) -> RejectReason | None:
+    def _check_slow(self, data: Any) -> RejectReason | None:
+        """The cantools path: the reference behaviour of :meth:`check` (without the counting)."""
         try:
             if len(data) != self.length:
                 return RejectReason.length
@@ -380,6 +733,7 @@ class RxRouter:
 
     :param names: messages this node consumes (fed to control).
     :param monitor_names: messages recorded for validation only (``monitor_only``).
+    :param fast: passed to every :class:`RxFrame`.
     """
 
     def __init__(
@@ -388,6 +742,8 @@ class RxRouter:
         names: Iterable[str],
         monitor_names: Iterable[str] = (),
         max_delta_counter: int = 1,
+        *,
+        fast: bool = True,
     ) -> None:
         self.counters = RejectCounters()
         self.accepted = 0
@@ -396,7 +752,7 @@ class RxRouter:
         for name, monitor in [(n, False) for n in names] + [(n, True) for n in monitor_names]:
             if name in self.frames:
                 raise CodecError(f"message {name!r} listed twice")
-            rx = RxFrame(db, name, max_delta_counter, monitor_only=monitor)
+            rx = RxFrame(db, name, max_delta_counter, monitor_only=monitor, fast=fast)
             self.frames[name] = rx
             self._by_id[rx.frame_id] = rx
 
@@ -439,4 +795,7 @@ __all__ = [
     "counter_signal",
     "period_s",
     "get_message",
+    "fast_path_problem",
+    "profile2_crc",
+    "CRC8_AUTOSAR_TABLE",
 ]

@@ -1,4 +1,9 @@
-"""hil_runtime.codec (SI edge, E2E profile 2, reject-and-count) and hil_runtime.busload."""
+"""hil_runtime.codec (SI edge, E2E profile 2, reject-and-count) and hil_runtime.busload.
+
+Every test runs twice: on the compiled fast path (the default) and with every
+TxFrame/RxFrame forced onto the cantools path (``fast=False``); the fast path's
+bit-for-bit equivalence is tested in test_codec_fastpath.py.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil_runtime import busload, codec
@@ -21,6 +26,24 @@ FILES = ROOT / "tests" / "files"
 @pytest.fixture(scope="module")
 def db():
     return codec.load_dbc(DBC)
+
+
+@pytest.fixture(autouse=True, params=["fast", "cantools"])
+def codec_path(request, monkeypatch):
+    """Run the test on the fast path, then with every frame forced onto the cantools path."""
+    if request.param == "cantools":
+        for cls in (TxFrame, RxFrame):
+            def forced(self, *args, _init=cls.__init__, **kwargs):
+                _init(self, *args, **{**kwargs, "fast": False})
+
+            monkeypatch.setattr(cls, "__init__", forced)
+    return request.param
+
+
+def test_codec_path_fixture(db, codec_path):
+    fast = codec_path == "fast"
+    assert TxFrame(db, "ActuatorPosition").fast is fast and RxFrame(db, "ActuatorPosition").fast is fast
+    assert all(rx.fast is fast for rx in RxRouter(db, ["ActuatorPosition", "GearRequest"]).frames.values())
 
 
 def raw_frame(db, name, raw: dict, data_id=None) -> bytes:
@@ -318,7 +341,7 @@ def test_router(db):
         RxRouter(db, ["ActuatorPosition"], ["ActuatorPosition"])
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     frames=st.lists(
         st.tuples(
@@ -341,7 +364,7 @@ def test_router_never_raises_and_counts_everything(frames):
     assert r.accepted == accepted
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.binary(min_size=4, max_size=4))
 def test_random_position_payloads_either_rejected_or_in_range(data):
     rx = RxFrame(_DB, "ActuatorPosition")
