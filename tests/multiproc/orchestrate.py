@@ -44,7 +44,8 @@ def main() -> int:
     result = {}
     try:
         result["supervise"] = sup.wait(timeout=120)
-        time.sleep(0.3)
+        # stop the daemon at once, before the missing setpoints (200 ms) would send it to SAFE
+        # by themselves: the last state change must then be the signal's
     finally:
         for name, p in (("hil-runtime", hil), ("sim-ecu", ecu)):
             if p.poll() is None:

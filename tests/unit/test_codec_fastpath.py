@@ -287,7 +287,9 @@ def test_encode_saturate_equals_cantools(case_frames):
     case, frames = case_frames
     for res in _assert_same_encode(case, frames, saturate=True):
         if res[0] == "err":  # saturation leaves only non-finite values (and unbounded overflows) as errors
-            assert "not finite" in res[2] or "Free" in res[2] or "out of range" in res[2], res
+            # (an unbounded signal has nothing to saturate to: cantools' own overflow error)
+            assert ("not finite" in res[2] or "Free" in res[2] or "out of range" in res[2]
+                    or "can't convert negative int to unsigned" in res[2]), res
 
 
 def test_encode_rounding_ties_and_tolerance():
