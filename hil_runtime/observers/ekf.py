@@ -5,8 +5,12 @@ Two implementations of the *same* filter (same model, same maths, same clipping)
 * :class:`GearboxFilterpyEKF`: the reference, ``filterpy.kalman.ExtendedKalmanFilter``
   with ``predict_x`` replaced by the nonlinear propagation of
   :mod:`~hil_runtime.observers.gearbox_model` and ``F`` set to its transition Jacobian.
-* :class:`GearboxEKF`: the fast one for the 1 kHz loop: preallocated arrays, scalar
-  measurement exploited (S scalar, K = P[:, 4] / S, structured Joseph update).
+* :class:`GearboxEKF`: the fast one for the 1 kHz loop: the model kernels on Python
+  floats (:func:`~hil_runtime.observers.gearbox_model.propagate_floats`,
+  :func:`~hil_runtime.observers.gearbox_model.jacobian_floats`), numpy only for the 6x6
+  products on preallocated buffers, the process noise and the scalar Joseph update
+  (S scalar, K = P[:, 4] / S) on floats. Its prediction is bit for bit the reference's
+  model functions (tests); states and covariances agree with the reference to ~1e-11.
 
 Per step: the valve command of one dead time ago (:class:`~hil_runtime.observers.gearbox_model.ValveDelay`),
 ``F = transition_jacobian(x_k, cc_k)``, ``x = propagate(x_k)`` (which also advances the
@@ -33,6 +37,8 @@ uncertain when the motion reveals a force error (closed-loop SIL: ch1/ch2 RMSE 1
 from __future__ import annotations
 
 import dataclasses
+import math
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -45,6 +51,11 @@ from .base import Observer
 from .gearbox_model import GearboxModelParams
 
 _KR = KAPPA_AIR * R_AIR
+_INV_R = 1.0 / R_AIR
+_S2 = struct.Struct("2d")
+_S3 = struct.Struct("3d")
+_S6 = struct.Struct("6d")
+_S36 = struct.Struct("36d")
 _IX = 4  # index of the measured state (x_MP)
 _IV = 5  # index of the velocity (enters H through the sensor delay)
 
@@ -126,7 +137,7 @@ def process_noise(p: GearboxObserverParams, x: Sequence[float], u: Sequence[floa
         v1, v2 = gm.volumes(p, float(x[4]))
         for i, vol in ((0, v1), (1, v2)):
             pi = float(x[i])
-            t = pi * vol / (float(x[2 + i]) * R_AIR)
+            t = pi * vol * _INV_R / float(x[2 + i])  # the same arithmetic as the model kernels
             md, h = gm.chamber_flows(p, pi, t, gm._sat(u[i]))
             gp = a * _KR * h / vol
             gmd = a * md
@@ -202,6 +213,11 @@ class GearboxEKF(Observer):
     """Fast hand-written EKF (same model and maths as :class:`GearboxFilterpyEKF`).
 
     Attributes ``x`` (6,) and ``P`` (6, 6) are the current estimate and covariance.
+    The step works on Python floats (the model kernels of :mod:`.gearbox_model`, the
+    process noise, the scalar Joseph update and the bounds) and uses numpy only for the
+    6x6 products (``F = (I + h J)^n`` and ``F P F'``, on preallocated buffers); the arrays
+    cross to floats through :mod:`struct` once per step. The model's constants are taken
+    from ``params`` at construction and at every :meth:`reset`.
     """
 
     Params = GearboxObserverParams
@@ -211,51 +227,272 @@ class GearboxEKF(Observer):
         super().__init__(params, dt_s)
         self.x = np.zeros(6)
         self.P = np.zeros((6, 6))
-        self._F = np.eye(6)
-        self._work = np.empty((3, 6, 6))
-        self._tmp = np.empty((6, 6))
-        self._qrate = q_rate_diag(params)
-        self._Q = np.empty((6, 6))
-        self._k = np.empty(6)
-        self._col = np.empty(6)
-        self._row = np.empty(6)
-        self._u = np.zeros(2)
         self.cc = np.empty(3)  # control-chamber sub-state [p_c, m_c, V_c] (model, not a filter state)
+        self._A = np.zeros((6, 6))  # I + h J (the substep map's Jacobian)
+        self._work = np.empty((3, 6, 6))  # matrix_power's buffers
+        self._tmp = np.empty((6, 6))
         self.valves = gm.ValveDelay(2, params.valve_delay_on_s, params.valve_delay_off_s, dt_s,
                                      params.valve_ramp_s)
-        self.R = measurement_variance(params)
-        self._tau = params.pos_delay_s
         self.reset(0.0)
         self.estimate.valid = False
 
     def reset(self, position_m: float) -> None:
+        p = self.params
+        self._c = gm.model_constants(p)
+        self._qrate = tuple(q_rate_diag(p).tolist())
+        self._flow_rel = float(p.sigma_flow_rel)
+        self._tau_model = float(p.tau_model_s)
+        self._bounds = (float(p.v_max), float(p.x_low), float(p.x_high), float(p.V1_dead), float(p.A1),
+                        float(p.V2_dead), float(p.A2), 0.5 * p.p_atm, 1.2 * p.p_sup,
+                        R_AIR * gm.T_MAX_K, R_AIR * gm.T_MIN_K)
+        self.R = measurement_variance(p)
+        self._tau = float(p.pos_delay_s)
         self.valves.reset()
-        gm.rest_state(self.params, position_m, out=self.x)
-        gm.control_rest_state(self.params, position_m, out=self.cc)
-        initial_covariance(self.params, self.x, out=self.P)
+        gm.rest_state(p, position_m, out=self.x)
+        gm.control_rest_state(p, position_m, out=self.cc)
+        initial_covariance(p, self.x, out=self.P)
         _fill_estimate(self.estimate, self.x)
 
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
-        mp = self.params
-        x = self.x
+        c = self._c
         P = self.P
-        F = self._F
-        uu = self._u
-        ue = self.valves.step(u, dt_s)  # what the valves do now: the command of one dead time ago
-        uu[0] = ue[0]
-        uu[1] = ue[1]
-        # --- predict
-        gm.transition_jacobian(mp, x, uu, dt_s, self.cc, out=F, work=self._work)
-        process_noise(mp, x, uu, dt_s, self._qrate, out=self._Q)
-        gm.propagate(mp, x, uu, dt_s, self.cc, out=x)
-        np.dot(F, P, out=self._tmp)
-        np.dot(self._tmp, F.T, out=P)
-        np.add(P, self._Q, out=P)
-        # --- update (scalar measurement of x[4])
-        if z is not None:
-            scalar_position_update(x, P, float(z), self.R, self._tau, self._k, self._col, self._row, self._tmp)
-            gm.bound_state(mp, x)
-        _fill_estimate(self.estimate, x)
+        self.valves.step(u, dt_s)  # what the valves do now: the command of one dead time ago
+        ue = self.valves.out_f
+        u1 = ue[0]
+        u2 = ue[1]
+        if not u1 > 0.0:  # gm._sat
+            u1 = 0.0
+        elif u1 > 1.0:
+            u1 = 1.0
+        if not u2 > 0.0:
+            u2 = 0.0
+        elif u2 > 1.0:
+            u2 = 1.0
+        dt = float(dt_s)
+        p1, p2, m1, m2, xp, v = _S6.unpack_from(self.x)
+        pc, mc, vc = _S3.unpack_from(self.cc)
+        if dt > 0.0:
+            # --- predict: F = (I + h J(x_k))^n, Q(x_k), x = propagate(x_k); P = F P F' + Q
+            n = math.ceil(dt / c[35] - 1e-9)  # gm.n_substeps
+            if n < 1:
+                n = 1
+            A = self._A
+            flows0 = gm.jacobian_floats(c, p1, p2, m1, m2, xp, v, pc, u1, u2, dt / n, 1.0, A)
+            md1, h1, md2, h2 = flows0
+            F = gm.matrix_power(A, n, self._work)
+            # Q (process_noise): diag(qrate) dt + the flow-proportional (p_i, m_i) blocks
+            q0, q1, q2, q3, q4, q5 = self._qrate
+            q0 *= dt
+            q1 *= dt
+            q2 *= dt
+            q3 *= dt
+            q4 *= dt
+            q5 *= dt
+            a = self._flow_rel
+            if a > 0.0:
+                cq = self._tau_model * dt
+                gp1 = a * _KR * h1 / (c[5] + c[2] * (xp - c[0]))  # gm.volumes
+                gmd1 = a * md1
+                gp2 = a * _KR * h2 / (c[6] + c[3] * (c[1] - xp))
+                gmd2 = a * md2
+                q0 += cq * gp1 * gp1
+                q02 = cq * gp1 * gmd1
+                q2 += cq * gmd1 * gmd1
+                q1 += cq * gp2 * gp2
+                q13 = cq * gp2 * gmd2
+                q3 += cq * gmd2 * gmd2
+            else:
+                q02 = q13 = 0.0
+            p1, p2, m1, m2, xp, v, pc, mc, vc = gm.propagate_floats(c, p1, p2, m1, m2, xp, v, pc, mc, vc,
+                                                                   u1, u2, dt, flows0)
+            _S3.pack_into(self.cc, 0, pc, mc, vc)
+            tmp = self._tmp
+            F.dot(P, tmp)  # P = F P F' (ndarray.dot with a positional out: the cheapest call)
+            tmp.dot(F.T, P)
+            (p00, p01, p02, p03, p04, p05, p10, p11, p12, p13, p14, p15, p20, p21, p22, p23, p24, p25,
+             p30, p31, p32, p33, p34, p35, p40, p41, p42, p43, p44, p45, p50, p51, p52, p53, p54, p55) = \
+                _S36.unpack_from(P)
+            p00 += q0
+            p11 += q1
+            p22 += q2
+            p33 += q3
+            p44 += q4
+            p55 += q5
+            p02 += q02
+            p20 += q02
+            p13 += q13
+            p31 += q13
+        else:  # no time step: F = I, x unchanged, P += Q(dt) (not a real-time case)
+            np.add(P, process_noise(self.params, self.x, (u1, u2), dt, np.array(self._qrate)), out=P)
+            (p00, p01, p02, p03, p04, p05, p10, p11, p12, p13, p14, p15, p20, p21, p22, p23, p24, p25,
+             p30, p31, p32, p33, p34, p35, p40, p41, p42, p43, p44, p45, p50, p51, p52, p53, p54, p55) = \
+                _S36.unpack_from(P)
+        if z is None:
+            _S36.pack_into(P, 0,
+                 p00, p01, p02, p03, p04, p05,
+                 p10, p11, p12, p13, p14, p15,
+                 p20, p21, p22, p23, p24, p25,
+                 p30, p31, p32, p33, p34, p35,
+                 p40, p41, p42, p43, p44, p45,
+                 p50, p51, p52, p53, p54, p55)
+        else:
+            # --- update with the scalar position z, H = [0 0 0 0 1 -tau]: Joseph form
+            # (scalar_position_update on floats; P symmetric: the upper triangle, mirrored)
+            z = float(z)
+            tau = self._tau
+            r_var = self.R
+            if tau == 0.0:  # the same arithmetic without the (exactly vanishing) tau terms
+                # PH = P H' = P[:, 4] (column), S = H PH + R, K = PH / S
+                s = p44 + r_var
+                inv_s = 1.0 / s
+                k0 = p04 * inv_s
+                k1 = p14 * inv_s
+                k2 = p24 * inv_s
+                k3 = p34 * inv_s
+                k4 = p44 * inv_s
+                k5 = p54 * inv_s
+                y = z - xp
+                p1 += k0 * y
+                p2 += k1 * y
+                m1 += k2 * y
+                m2 += k3 * y
+                xp += k4 * y
+                v += k5 * y
+                # A = P - K (H P) with H P = P[4, :]; c = A H' - R K (column 4 of A only)
+                r4 = p44
+                r5 = p45  # (p45 is overwritten before p55 reads it)
+                c0 = (p04 - k0 * r4) - k0 * r_var
+                c1 = (p14 - k1 * r4) - k1 * r_var
+                c2 = (p24 - k2 * r4) - k2 * r_var
+                c3 = (p34 - k3 * r4) - k3 * r_var
+                c4 = (p44 - k4 * r4) - k4 * r_var
+                c5 = (p54 - k5 * r4) - k5 * r_var
+                # P = A - c K' (upper triangle, mirrored)
+                p00 = (p00 - k0 * p40) - c0 * k0
+                p01 = (p01 - k0 * p41) - c0 * k1
+                p02 = (p02 - k0 * p42) - c0 * k2
+                p03 = (p03 - k0 * p43) - c0 * k3
+                p04 = (p04 - k0 * p44) - c0 * k4
+                p05 = (p05 - k0 * p45) - c0 * k5
+                p11 = (p11 - k1 * p41) - c1 * k1
+                p12 = (p12 - k1 * p42) - c1 * k2
+                p13 = (p13 - k1 * p43) - c1 * k3
+                p14 = (p14 - k1 * p44) - c1 * k4
+                p15 = (p15 - k1 * p45) - c1 * k5
+                p22 = (p22 - k2 * p42) - c2 * k2
+                p23 = (p23 - k2 * p43) - c2 * k3
+                p24 = (p24 - k2 * p44) - c2 * k4
+                p25 = (p25 - k2 * p45) - c2 * k5
+                p33 = (p33 - k3 * p43) - c3 * k3
+                p34 = (p34 - k3 * p44) - c3 * k4
+                p35 = (p35 - k3 * p45) - c3 * k5
+                p44 = (p44 - k4 * p44) - c4 * k4
+                p45 = (p45 - k4 * p45) - c4 * k5
+                p55 = (p55 - k5 * r5) - c5 * k5
+            else:
+                # PH = P H' (column), S = H PH + R, K = PH / S
+                c0 = p04 - p05 * tau
+                c1 = p14 - p15 * tau
+                c2 = p24 - p25 * tau
+                c3 = p34 - p35 * tau
+                c4 = p44 - p45 * tau
+                c5 = p54 - p55 * tau
+                s = c4 - tau * c5 + r_var
+                inv_s = 1.0 / s
+                k0 = c0 * inv_s
+                k1 = c1 * inv_s
+                k2 = c2 * inv_s
+                k3 = c3 * inv_s
+                k4 = c4 * inv_s
+                k5 = c5 * inv_s
+                y = z - (xp - tau * v)
+                p1 += k0 * y
+                p2 += k1 * y
+                m1 += k2 * y
+                m2 += k3 * y
+                xp += k4 * y
+                v += k5 * y
+                # H P (row)
+                r0 = p40 - p50 * tau
+                r1 = p41 - p51 * tau
+                r2 = p42 - p52 * tau
+                r3 = p43 - p53 * tau
+                r4 = p44 - p54 * tau
+                r5 = p45 - p55 * tau
+                # A = P - K (H P); c = A H' - R K (columns 4, 5 of A only)
+                c0 = (p04 - k0 * r4) - (p05 - k0 * r5) * tau - k0 * r_var
+                c1 = (p14 - k1 * r4) - (p15 - k1 * r5) * tau - k1 * r_var
+                c2 = (p24 - k2 * r4) - (p25 - k2 * r5) * tau - k2 * r_var
+                c3 = (p34 - k3 * r4) - (p35 - k3 * r5) * tau - k3 * r_var
+                c4 = (p44 - k4 * r4) - (p45 - k4 * r5) * tau - k4 * r_var
+                c5 = (p54 - k5 * r4) - (p55 - k5 * r5) * tau - k5 * r_var
+                # P = A - c K' (upper triangle, mirrored)
+                p00 = (p00 - k0 * r0) - c0 * k0
+                p01 = (p01 - k0 * r1) - c0 * k1
+                p02 = (p02 - k0 * r2) - c0 * k2
+                p03 = (p03 - k0 * r3) - c0 * k3
+                p04 = (p04 - k0 * r4) - c0 * k4
+                p05 = (p05 - k0 * r5) - c0 * k5
+                p11 = (p11 - k1 * r1) - c1 * k1
+                p12 = (p12 - k1 * r2) - c1 * k2
+                p13 = (p13 - k1 * r3) - c1 * k3
+                p14 = (p14 - k1 * r4) - c1 * k4
+                p15 = (p15 - k1 * r5) - c1 * k5
+                p22 = (p22 - k2 * r2) - c2 * k2
+                p23 = (p23 - k2 * r3) - c2 * k3
+                p24 = (p24 - k2 * r4) - c2 * k4
+                p25 = (p25 - k2 * r5) - c2 * k5
+                p33 = (p33 - k3 * r3) - c3 * k3
+                p34 = (p34 - k3 * r4) - c3 * k4
+                p35 = (p35 - k3 * r5) - c3 * k5
+                p44 = (p44 - k4 * r4) - c4 * k4
+                p45 = (p45 - k4 * r5) - c4 * k5
+                p55 = (p55 - k5 * r5) - c5 * k5
+            _S36.pack_into(P, 0,
+                 p00, p01, p02, p03, p04, p05,
+                 p01, p11, p12, p13, p14, p15,
+                 p02, p12, p22, p23, p24, p25,
+                 p03, p13, p23, p33, p34, p35,
+                 p04, p14, p24, p34, p44, p45,
+                 p05, p15, p25, p35, p45, p55)
+            # --- gm.bound_state
+            v_max, x_low, x_high, V1d, A1, V2d, A2, p_lo, p_hi, r_tmax, r_tmin = self._bounds
+            if not -v_max <= v <= v_max:
+                v = v_max if v > 0.0 else -v_max
+            if xp < x_low:
+                xp = x_low
+            elif xp > x_high:
+                xp = x_high
+            vol = V1d + A1 * (xp - x_low)
+            if p1 < p_lo:
+                p1 = p_lo
+            elif p1 > p_hi:
+                p1 = p_hi
+            q = p1 * vol / r_tmax
+            if not m1 >= q:
+                m1 = q
+            else:
+                q = p1 * vol / r_tmin
+                if m1 > q:
+                    m1 = q
+            vol = V2d + A2 * (x_high - xp)
+            if p2 < p_lo:
+                p2 = p_lo
+            elif p2 > p_hi:
+                p2 = p_hi
+            q = p2 * vol / r_tmax
+            if not m2 >= q:
+                m2 = q
+            else:
+                q = p2 * vol / r_tmin
+                if m2 > q:
+                    m2 = q
+        _S6.pack_into(self.x, 0, p1, p2, m1, m2, xp, v)
+        est = self.estimate
+        est.position_m = xp
+        est.velocity_m_s = v
+        _S2.pack_into(est.pressures_pa, 0, p1, p2)
+        est.valid = True
 
 
 class GearboxFilterpyEKF(Observer):

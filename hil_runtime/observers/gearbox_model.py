@@ -84,14 +84,21 @@ continuous Jacobian ``J`` (:func:`jacobian`, analytic) frozen at the start of th
 The Dirac-like force jump at the FP contact and the mode switches are not
 differentiated (standard for hybrid EKFs); ``p_c`` enters as a known input.
 
-All functions take plain floats / small preallocated numpy arrays and allocate
-nothing unless no ``out`` is given.
+Hot path: the observers' per-step work runs on Python floats in three kernels,
+:func:`propagate_floats` (the substeps), :func:`jacobian_floats` (``I + h J`` and the start
+flows, which the process noise and the first substep reuse) and :func:`matrix_power`
+(``F``, ``ndarray.dot`` on preallocated buffers), with the constants gathered once per
+params object by :func:`model_constants` (numpy scalar access costs ~100 ns, a float
+local a few ns). :func:`propagate`, :func:`transition_jacobian` and :func:`jacobian` are
+their array wrappers (the filterpy reference EKF and the tests use them): the same
+arithmetic, so the fast EKF's prediction equals them bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -311,45 +318,6 @@ def control_step(mp: GearboxModelParams, cc: np.ndarray, x_new: float, h: float)
     return cc
 
 
-def _chamber_flows_partials(mp: GearboxModelParams, p: float, t: float, u: float) -> tuple[float, float, float, float, float, float]:
-    """(mdot, H, dmdot/dp, dmdot/dT, dH/dp, dH/dT) of :func:`chamber_flows` (p, T independent)."""
-    cs = u * mp.C_in
-    ce = (1.0 - u) * mp.C_ex
-    b = mp.b
-    mdot = h = md_p = md_t = h_p = h_t = 0.0
-    if cs > 0.0:
-        if mp.p_sup >= p:
-            q, _, q_dn, _ = iso6358_flow_partials(mp.p_sup, mp.T_sup, p, cs, b)
-            mdot += q
-            h += mp.T_sup * q
-            md_p += q_dn
-            h_p += mp.T_sup * q_dn
-        else:
-            q, q_up, _, q_t = iso6358_flow_partials(p, t, mp.p_sup, cs, b)
-            mdot -= q
-            h -= t * q
-            md_p -= q_up
-            md_t -= q_t
-            h_p -= t * q_up
-            h_t -= q + t * q_t
-    if ce > 0.0:
-        if p >= mp.p_atm:
-            q, q_up, _, q_t = iso6358_flow_partials(p, t, mp.p_atm, ce, b)
-            mdot -= q
-            h -= t * q
-            md_p -= q_up
-            md_t -= q_t
-            h_p -= t * q_up
-            h_t -= q + t * q_t
-        else:
-            q, _, q_dn, _ = iso6358_flow_partials(mp.p_atm, mp.T_amb, p, ce, b)
-            mdot += q
-            h += mp.T_amb * q
-            md_p += q_dn
-            h_p += mp.T_amb * q_dn
-    return mdot, h, md_p, md_t, h_p, h_t
-
-
 def mech_mode(mp: GearboxModelParams, p1: float, p2: float, x: float, v: float, pc: float) -> tuple[int, float, float]:
     """Hybrid mode, net force (N, incl. viscous) and moving mass (kg) at this state (``pc``: control chamber)."""
     f_p = p1 * mp.A1 - p2 * mp.A2 - mp.p_atm * (mp.A1 - mp.A2)
@@ -407,6 +375,543 @@ def _clip_pm(mp: GearboxModelParams, p: float, m: float, vol: float) -> tuple[fl
     return _clip_pm_bounds(p, m, vol, 0.5 * mp.p_atm, 1.2 * mp.p_sup)
 
 
+# --------------------------------------------------------------------------- hot path (floats only)
+#
+# The observers' per-step work (propagate, transition Jacobian, the flows of the process
+# noise) runs on plain Python floats: indexing a numpy array returns a numpy scalar
+# (~100 ns per access), while a float local costs a few ns. The model's constants are
+# gathered once per params object into a tuple (:func:`model_constants`), the 6-vectors
+# and 6x6 matrices cross to numpy through :mod:`struct` (one call per array).
+
+_S6 = struct.Struct("6d")
+_S36 = struct.Struct("36d")
+_SQRT = math.sqrt
+_R_LAM = 1.0 - LAMINAR_RATIO
+_INV_R = 1.0 / R_AIR
+
+
+def model_constants(mp: GearboxModelParams) -> tuple:
+    """The model's constants as one tuple for the float kernels (:func:`propagate_floats`).
+
+    Build it again after changing ``mp`` (the observers do so in ``reset``).
+    """
+    b, b_feed = float(mp.b), float(mp.b_feed)
+    s = (_R_LAM - b) / (1.0 - b)
+    phi_b = math.sqrt(1.0 - s * s)  # the ISO 6358 factor at the start of the laminar band
+    s = (_R_LAM - b_feed) / (1.0 - b_feed)
+    phi_feed = math.sqrt(1.0 - s * s)
+    sq_sup = math.sqrt(T_ANR / mp.T_sup)
+    sq_amb = math.sqrt(T_ANR / mp.T_amb)
+    A_c = float(mp.A_c)
+    return (
+        float(mp.x_low), float(mp.x_high), float(mp.A1), float(mp.A2), A_c,
+        float(mp.V1_dead), float(mp.V2_dead), mp.Vc_dead + A_c * mp.x_high,
+        float(mp.p_sup), float(mp.T_sup), float(mp.p_atm), float(mp.T_amb),
+        b, 1.0 - b, phi_b, float(mp.C_feed), b_feed, 1.0 - b_feed, phi_feed,
+        float(mp.C_in), float(mp.C_ex), sq_sup, sq_amb,
+        _KM1 * mp.hA1, _KM1 * mp.hA2, _KM1 * mp.hA_c, float(mp.d_f),
+        float(mp.m_MP), mp.m_MP + mp.m_FP, mp.p_atm * (mp.A1 - mp.A2),
+        0.5 * mp.p_atm, 1.2 * mp.p_sup, PC_MAX_REL * mp.p_sup,
+        R_AIR * T_MAX_K, R_AIR * T_MIN_K, float(mp.max_substep_s),
+        # the control chamber's feed: choked flow from supply (a constant)
+        float(mp.C_feed) * mp.p_sup * RHO_ANR * sq_sup,
+    )
+
+
+def _chamber_partials(c: tuple, cs: float, ce: float, p: float,
+                      t: float) -> tuple[float, float, float, float, float, float]:
+    """(mdot, H, dmdot/dp, dmdot/dT, dH/dp, dH/dT) of one chamber at ``p``, ``t`` (p, T independent).
+
+    The flows are those of :func:`chamber_flows` (same operations as the kernel's), the
+    partials those of :func:`iso6358_flow_partials`, inlined.
+    """
+    p_sup, T_sup, p_atm, T_amb, b, omb, phi_b = c[8:15]
+    md = hh = md_p = md_t = h_p = h_t = 0.0
+    if cs > 0.0:
+        if p_sup > p:  # supply -> chamber: q(p_dn = p)
+            k = cs * RHO_ANR * c[21]
+            qc = cs * p_sup * RHO_ANR * c[21]
+            r = p / p_sup
+            if r <= b:
+                q = qc
+                q_dn = 0.0
+            elif r < _R_LAM:
+                s = (r - b) / omb
+                root = _SQRT(1.0 - s * s)
+                q = qc * root
+                q_dn = k * (-s / (root * omb))
+            else:
+                q = qc * phi_b * (1.0 - r) / LAMINAR_RATIO
+                q_dn = k * (-phi_b / LAMINAR_RATIO)
+            md = q
+            hh = T_sup * q
+            md_p = q_dn
+            h_p = T_sup * q_dn
+        elif p_sup < p:  # back-flow into the supply line: q(p_up = p, T_up = t)
+            sq = _SQRT(T_ANR / t)
+            k = cs * RHO_ANR * sq
+            qc = cs * p * RHO_ANR * sq
+            r = p_sup / p
+            if r <= b:
+                q = qc
+                q_up = k
+            elif r < _R_LAM:
+                s = (r - b) / omb
+                root = _SQRT(1.0 - s * s)
+                q = qc * root
+                q_up = k * (root - r * (-s / (root * omb)))
+            else:
+                q = qc * phi_b * (1.0 - r) / LAMINAR_RATIO
+                q_up = k * (phi_b * (1.0 - r) / LAMINAR_RATIO - r * (-phi_b / LAMINAR_RATIO))
+            q_t = -q / (2.0 * t)
+            md = -q
+            hh = -(t * q)
+            md_p = -q_up
+            md_t = -q_t
+            h_p = -(t * q_up)
+            h_t = -(q + t * q_t)
+    if ce > 0.0:
+        if p > p_atm:  # chamber -> exhaust: q(p_up = p, T_up = t)
+            sq = _SQRT(T_ANR / t)
+            k = ce * RHO_ANR * sq
+            qc = ce * p * RHO_ANR * sq
+            r = p_atm / p
+            if r <= b:
+                q = qc
+                q_up = k
+            elif r < _R_LAM:
+                s = (r - b) / omb
+                root = _SQRT(1.0 - s * s)
+                q = qc * root
+                q_up = k * (root - r * (-s / (root * omb)))
+            else:
+                q = qc * phi_b * (1.0 - r) / LAMINAR_RATIO
+                q_up = k * (phi_b * (1.0 - r) / LAMINAR_RATIO - r * (-phi_b / LAMINAR_RATIO))
+            q_t = -q / (2.0 * t)
+            md -= q
+            hh -= t * q
+            md_p -= q_up
+            md_t -= q_t
+            h_p -= t * q_up
+            h_t -= q + t * q_t
+        elif p_atm > p:  # back-flow from atmosphere: q(p_dn = p)
+            k = ce * RHO_ANR * c[22]
+            qc = ce * p_atm * RHO_ANR * c[22]
+            r = p / p_atm
+            if r <= b:
+                q = qc
+                q_dn = 0.0
+            elif r < _R_LAM:
+                s = (r - b) / omb
+                root = _SQRT(1.0 - s * s)
+                q = qc * root
+                q_dn = k * (-s / (root * omb))
+            else:
+                q = qc * phi_b * (1.0 - r) / LAMINAR_RATIO
+                q_dn = k * (-phi_b / LAMINAR_RATIO)
+            md += q
+            hh += T_amb * q
+            md_p += q_dn
+            h_p += T_amb * q_dn
+    return md, hh, md_p, md_t, h_p, h_t
+
+
+def jacobian_floats(c: tuple, p1: float, p2: float, m1: float, m2: float, xp: float, v: float, pc: float,
+                    u1: float, u2: float, h: float, d: float, out) -> tuple[float, float, float, float]:
+    """``h J + d I`` at the state into ``out`` (a float64 buffer of 36, row-major), J as :func:`jacobian`.
+
+    ``u1``, ``u2`` saturated openings. Returns the chambers' flows at the state
+    ``(mdot1, H1, mdot2, H2)`` (:func:`chamber_flows`, what the process noise needs).
+    """
+    (x_low, x_high, A1, A2, A_c, V1d, V2d, _vct, _ps, _ts, p_atm, T_amb, _b, _omb, _phib, _cf, _bf, _ombf, _phif,
+     C_in, C_ex, _sqs, _sqa, kh1, kh2, _khc, d_f, m_lo, m_hi, f_atm, _plo, _phi, _pchi, _rtx, _rtn, _msub, _qcf) = c
+    # mode (mech_mode)
+    f_p = p1 * A1 - p2 * A2 - f_atm
+    if xp > 0.0:
+        fn = f_p - (pc - p_atm) * A_c - d_f * v
+        m = m_hi
+        free = not (xp >= x_high and v >= 0.0 and fn >= 0.0)
+    else:
+        fn = f_p - d_f * v
+        m = m_lo
+        free = not ((xp <= x_low and v <= 0.0 and fn <= 0.0)
+                    or (xp == 0.0 and v == 0.0 and f_p > 0.0 and f_p - (pc - p_atm) * A_c < 0.0))
+    vel = v if free else 0.0
+    # dp_i/dt = (kR H_i - k p_i dV_i/dt + (k-1) hA_i (T_amb - T_i)) / V_i, dm_i/dt = mdot_i with
+    # T_i = p_i V_i / (m_i R): dT/dp = T/p, dT/dm = -T/m, dT/dx = T V'/V (V' = dV/dx)
+    # chamber 1 (V' = A1)
+    vol = V1d + A1 * (xp - x_low)
+    t = p1 * vol * _INV_R / m1
+    md1, hf1, md_p, md_t, h_p, h_t = _chamber_partials(c, u1 * C_in, (1.0 - u1) * C_ex, p1, t)
+    inv_v = 1.0 / vol
+    ih = inv_v * h
+    t_p = t / p1
+    t_m = -t / m1
+    t_x = t * A1 * inv_v
+    g = _KR * h_t - kh1  # d(dp/dt)/dT * V
+    vdot = A1 * vel
+    a00 = (_KR * h_p + g * t_p - _K * vdot) * ih + d
+    a02 = g * t_m * ih
+    a04 = (g * t_x - (_KR * hf1 - _K * p1 * vdot + kh1 * (T_amb - t)) * A1 * inv_v) * ih
+    a05 = -_K * p1 * A1 * ih if free else 0.0
+    g = md_t * h
+    a20 = md_p * h + g * t_p
+    a22 = g * t_m + d
+    a24 = g * t_x
+    # chamber 2 (V' = -A2)
+    vol = V2d + A2 * (x_high - xp)
+    t = p2 * vol * _INV_R / m2
+    md2, hf2, md_p, md_t, h_p, h_t = _chamber_partials(c, u2 * C_in, (1.0 - u2) * C_ex, p2, t)
+    inv_v = 1.0 / vol
+    ih = inv_v * h
+    t_p = t / p2
+    t_m = -t / m2
+    t_x = -t * A2 * inv_v
+    g = _KR * h_t - kh2
+    vdot = -A2 * vel
+    a11 = (_KR * h_p + g * t_p - _K * vdot) * ih + d
+    a13 = g * t_m * ih
+    a14 = (g * t_x + (_KR * hf2 - _K * p2 * vdot + kh2 * (T_amb - t)) * A2 * inv_v) * ih
+    a15 = _K * p2 * A2 * ih if free else 0.0
+    g = md_t * h
+    a31 = md_p * h + g * t_p
+    a33 = g * t_m + d
+    a34 = g * t_x
+    if free:
+        a45 = h
+        a50 = A1 / m * h
+        a51 = -A2 / m * h
+        a55 = -d_f / m * h + d
+    else:
+        a45 = a50 = a51 = 0.0
+        a55 = d
+    _S36.pack_into(out, 0,
+                   a00, 0.0, a02, 0.0, a04, a05,
+                   0.0, a11, 0.0, a13, a14, a15,
+                   a20, 0.0, a22, 0.0, a24, 0.0,
+                   0.0, a31, 0.0, a33, a34, 0.0,
+                   0.0, 0.0, 0.0, 0.0, d, a45,
+                   a50, a51, 0.0, 0.0, 0.0, a55)
+    return md1, hf1, md2, hf2
+
+
+def propagate_floats(c: tuple, p1: float, p2: float, m1: float, m2: float, xp: float, v: float,
+                     pc: float, mc: float, vc: float, u1: float, u2: float, dt: float,
+                     flows0: tuple | None = None) -> tuple:
+    """:func:`propagate` on floats: returns ``(p1, p2, m1, m2, x, v, p_c, m_c, V_c)`` after ``dt``.
+
+    ``c`` from :func:`model_constants`; ``u1``, ``u2`` raw openings (saturated here).
+    ``flows0``: optionally the chambers' flows ``(mdot1, H1, mdot2, H2)`` at the start state
+    as :func:`jacobian_floats` returns them (the same numbers, bit for bit), so the first
+    substep does not compute them again.
+    The substep body is :func:`_rates` + Euler + impacts + :func:`_clip_pm` +
+    :func:`control_step` with the same arithmetic, inlined (the observers' hot loop;
+    ``tests`` check it against the plain composition), the ISO 6358 flows inlined too
+    (same operations as :func:`hil_runtime.physics.iso6358_mass_flow`).
+    """
+    (x_low, x_high, A1, A2, A_c, V1d, V2d, Vc_top, p_sup, T_sup, p_atm, T_amb, b, omb, phi_b,
+     c_feed, b_feed, omb_f, phi_f, C_in, C_ex, sq_sup, _sqa, kh1, kh2, khc, d_f, m_lo, m_hi, f_atm,
+     p_lo, p_hi, pc_hi, r_tmax, r_tmin, max_sub, qc_feed) = c
+    if not u1 > 0.0:  # _sat (also NaN)
+        u1 = 0.0
+    elif u1 > 1.0:
+        u1 = 1.0
+    if not u2 > 0.0:
+        u2 = 0.0
+    elif u2 > 1.0:
+        u2 = 1.0
+    if dt <= 0.0:
+        return p1, p2, m1, m2, xp, v, pc, mc, vc
+    n = math.ceil(dt / max_sub - 1e-9)
+    if n < 1:
+        n = 1
+    h = dt / n
+    sqrt = _SQRT
+    rho, t_anr, r_lam, lam = RHO_ANR, T_ANR, _R_LAM, LAMINAR_RATIO
+    kr, kk, kh1_ = _KR, _K, _KH1
+    inv_r = _INV_R
+    cs1, cs2 = u1 * C_in, u2 * C_in
+    ce1, ce2 = (1.0 - u1) * C_ex, (1.0 - u2) * C_ex
+    qs1 = cs1 * p_sup * rho * sq_sup  # choked supply flows (iso6358_mass_flow's first product)
+    qs2 = cs2 * p_sup * rho * sq_sup
+    sup1, sup2, ex1, ex2 = cs1 > 0.0, cs2 > 0.0, ce1 > 0.0, ce2 > 0.0
+    feed = c_feed > 0.0
+    v1 = V1d + A1 * (xp - x_low)
+    v2 = V2d + A2 * (x_high - xp)
+    t1 = p1 * v1 * inv_r / m1
+    t2 = p2 * v2 * inv_r / m2
+    tc = pc * vc * inv_r / mc
+    # _clip_pm's mass bounds hold with a wide margin inside this temperature band: there the
+    # temperature of the next substep (computed anyway) replaces the two bound divisions
+    t_lo = T_MIN_K * (1.0 + 1e-9)
+    t_hi = T_MAX_K * (1.0 - 1e-9)
+    first = flows0 is not None
+    for _ in range(n):
+        if first:  # the chambers' flows at the start state, given (the Jacobian computed them)
+            md1, h1, md2, h2 = flows0
+            first = False
+        else:
+            # ---- chamber 1 flows (chamber_flows)
+            if sup1:
+                if p_sup > p1:
+                    r = p1 / p_sup
+                    if r <= b:
+                        q = qs1
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qs1 * sqrt(1.0 - s * s)
+                    else:
+                        q = qs1 * phi_b * (1.0 - r) / lam
+                    md1 = q
+                    h1 = T_sup * q
+                elif p_sup == p1:
+                    md1 = h1 = 0.0
+                else:  # back-flow into the supply line
+                    qc = cs1 * p1 * rho * sqrt(t_anr / t1)
+                    r = p_sup / p1
+                    if r <= b:
+                        q = qc
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qc * sqrt(1.0 - s * s)
+                    else:
+                        q = qc * phi_b * (1.0 - r) / lam
+                    md1 = -q
+                    h1 = -(t1 * q)
+            else:
+                md1 = h1 = 0.0
+            if ex1:
+                if p1 > p_atm:
+                    qc = ce1 * p1 * rho * sqrt(t_anr / t1)
+                    r = p_atm / p1
+                    if r <= b:
+                        q = qc
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qc * sqrt(1.0 - s * s)
+                    else:
+                        q = qc * phi_b * (1.0 - r) / lam
+                    md1 -= q
+                    h1 -= t1 * q
+                elif p1 < p_atm:  # back-flow from atmosphere
+                    qc = ce1 * p_atm * rho * _sqa
+                    r = p1 / p_atm
+                    if r <= b:
+                        q = qc
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qc * sqrt(1.0 - s * s)
+                    else:
+                        q = qc * phi_b * (1.0 - r) / lam
+                    md1 += q
+                    h1 += T_amb * q
+            # ---- chamber 2 flows
+            if sup2:
+                if p_sup > p2:
+                    r = p2 / p_sup
+                    if r <= b:
+                        q = qs2
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qs2 * sqrt(1.0 - s * s)
+                    else:
+                        q = qs2 * phi_b * (1.0 - r) / lam
+                    md2 = q
+                    h2 = T_sup * q
+                elif p_sup == p2:
+                    md2 = h2 = 0.0
+                else:
+                    qc = cs2 * p2 * rho * sqrt(t_anr / t2)
+                    r = p_sup / p2
+                    if r <= b:
+                        q = qc
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qc * sqrt(1.0 - s * s)
+                    else:
+                        q = qc * phi_b * (1.0 - r) / lam
+                    md2 = -q
+                    h2 = -(t2 * q)
+            else:
+                md2 = h2 = 0.0
+            if ex2:
+                if p2 > p_atm:
+                    qc = ce2 * p2 * rho * sqrt(t_anr / t2)
+                    r = p_atm / p2
+                    if r <= b:
+                        q = qc
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qc * sqrt(1.0 - s * s)
+                    else:
+                        q = qc * phi_b * (1.0 - r) / lam
+                    md2 -= q
+                    h2 -= t2 * q
+                elif p2 < p_atm:
+                    qc = ce2 * p_atm * rho * _sqa
+                    r = p2 / p_atm
+                    if r <= b:
+                        q = qc
+                    elif r < r_lam:
+                        s = (r - b) / omb
+                        q = qc * sqrt(1.0 - s * s)
+                    else:
+                        q = qc * phi_b * (1.0 - r) / lam
+                    md2 += q
+                    h2 += T_amb * q
+        # ---- control chamber feed (control_flows)
+        if not feed:
+            mdc = hc = 0.0
+        elif p_sup > pc:
+            r = pc / p_sup
+            if r <= b_feed:
+                mdc = qc_feed
+            elif r < r_lam:
+                s = (r - b_feed) / omb_f
+                mdc = qc_feed * sqrt(1.0 - s * s)
+            else:
+                mdc = qc_feed * phi_f * (1.0 - r) / lam
+            hc = T_sup * mdc
+        elif p_sup == pc:
+            mdc = hc = 0.0
+        else:  # back into the supply line
+            qc = c_feed * pc * rho * sqrt(t_anr / tc)
+            r = p_sup / pc
+            if r <= b_feed:
+                q = qc
+            elif r < r_lam:
+                s = (r - b_feed) / omb_f
+                q = qc * sqrt(1.0 - s * s)
+            else:
+                q = qc * phi_f * (1.0 - r) / lam
+            mdc = -q
+            hc = tc * mdc
+        # ---- mechanics and mode (mech_mode), Euler, impacts
+        f_p = p1 * A1 - p2 * A2 - f_atm
+        if xp > 0.0:
+            fn = f_p - (pc - p_atm) * A_c - d_f * v
+            if xp >= x_high and v >= 0.0 and fn >= 0.0:  # High stop
+                dp1 = (kr * h1 + kh1 * (T_amb - t1)) / v1
+                dp2 = (kr * h2 + kh2 * (T_amb - t2)) / v2
+                moving = False
+            else:
+                dx = v
+                dv = fn / m_hi
+                moving = True
+        else:
+            fn = f_p - d_f * v
+            if (xp <= x_low and v <= 0.0 and fn <= 0.0) or (
+                    xp == 0.0 and v == 0.0 and f_p > 0.0 and f_p - (pc - p_atm) * A_c < 0.0):
+                dp1 = (kr * h1 + kh1 * (T_amb - t1)) / v1
+                dp2 = (kr * h2 + kh2 * (T_amb - t2)) / v2
+                moving = False
+            else:
+                dx = v
+                dv = fn / m_lo
+                moving = True
+        if moving:
+            dp1 = (kr * h1 - kk * p1 * A1 * dx + kh1 * (T_amb - t1)) / v1
+            dp2 = (kr * h2 + kk * p2 * A2 * dx + kh2 * (T_amb - t2)) / v2
+            p1 += h * dp1
+            p2 += h * dp2
+            m1 += h * md1
+            m2 += h * md2
+            x_old = xp
+            xp += h * dx
+            v += h * dv
+            if xp <= x_low:
+                xp = x_low
+                if v < 0.0:
+                    v = 0.0
+            elif xp >= x_high:
+                xp = x_high
+                if v > 0.0:
+                    v = 0.0
+            elif x_old > 0.0 >= xp:
+                # crossing the detent from above: the FP lands on its shoulder; capture if it holds
+                f_p = p1 * A1 - p2 * A2 - f_atm
+                if f_p > 0.0 and f_p - (pc - p_atm) * A_c < 0.0:
+                    xp = 0.0
+                    v = 0.0
+            v1 = V1d + A1 * (xp - x_low)
+            v2 = V2d + A2 * (x_high - xp)
+        else:  # a stop mode: dx = dv = 0 (x + h 0 = x); a velocity into the stop is cleared
+            p1 += h * dp1
+            p2 += h * dp2
+            m1 += h * md1
+            m2 += h * md2
+            if xp <= x_low:
+                if v < 0.0:
+                    v = 0.0
+                if xp != x_low:
+                    xp = x_low
+                    v1 = V1d + A1 * (xp - x_low)
+                    v2 = V2d + A2 * (x_high - xp)
+            elif xp >= x_high:
+                if v > 0.0:
+                    v = 0.0
+                if xp != x_high:
+                    xp = x_high
+                    v1 = V1d + A1 * (xp - x_low)
+                    v2 = V2d + A2 * (x_high - xp)
+        # ---- control chamber (control_step): feed + wall heat, work of the actual FP stroke
+        vcn = Vc_top - A_c * xp if xp > 0.0 else Vc_top
+        if vcn != vc:
+            dvc = vcn - vc
+            pc += (h * (kr * hc + khc * (T_amb - tc)) - kk * pc * dvc * (1.0 - kh1_ * dvc / vc)) / vc
+            vc = vcn
+        else:  # no stroke: the work term is exactly 0
+            pc += h * (kr * hc + khc * (T_amb - tc)) / vc
+        mc += h * mdc
+        # ---- keep p and the implied temperature physical (_clip_pm)
+        if p1 < p_lo:
+            p1 = p_lo
+        elif p1 > p_hi:
+            p1 = p_hi
+        if p2 < p_lo:
+            p2 = p_lo
+        elif p2 > p_hi:
+            p2 = p_hi
+        if pc < p_lo:
+            pc = p_lo
+        elif pc > pc_hi:
+            pc = pc_hi
+        pv = p1 * v1
+        t1 = pv * inv_r / m1
+        if not t_lo < t1 < t_hi:  # near or past a bound (or NaN): the exact checks
+            q = pv / r_tmax
+            if not m1 >= q:
+                m1 = q
+            else:
+                q = pv / r_tmin
+                if m1 > q:
+                    m1 = q
+            t1 = pv * inv_r / m1
+        pv = p2 * v2
+        t2 = pv * inv_r / m2
+        if not t_lo < t2 < t_hi:
+            q = pv / r_tmax
+            if not m2 >= q:
+                m2 = q
+            else:
+                q = pv / r_tmin
+                if m2 > q:
+                    m2 = q
+            t2 = pv * inv_r / m2
+        pv = pc * vc
+        tc = pv * inv_r / mc
+        if not t_lo < tc < t_hi:
+            q = pv / r_tmax
+            if not mc >= q:
+                mc = q
+            else:
+                q = pv / r_tmin
+                if mc > q:
+                    mc = q
+            tc = pv * inv_r / mc
+    return p1, p2, m1, m2, xp, v, pc, mc, vc
+
+
 # --------------------------------------------------------------------------- public API
 
 
@@ -436,43 +941,13 @@ def mode_of(mp: GearboxModelParams, x: Sequence[float], cc: Sequence[float]) -> 
 def jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], cc: Sequence[float],
              out: np.ndarray | None = None) -> np.ndarray:
     """Analytic Jacobian d f / d x (6x6) into ``out`` (mode-aware; ``p_c`` a known input,
-    the FP force jump at x = 0 not differentiated)."""
+    the FP force jump at x = 0 not differentiated). See :func:`jacobian_floats`."""
     if out is None:
         out = np.empty((6, 6))
-    out.fill(0.0)
-    p1, p2, m1, m2, xp, v = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
-    u1, u2 = _sat(u[0]), _sat(u[1])
-    mode, _, m = mech_mode(mp, p1, p2, xp, v, float(cc[0]))
-    free = mode == MODE_FREE
-    vel = v if free else 0.0
-    # chamber i: (row p, row m, col p, col m, V, dV/dx, dV/dt per unit v, hA, u)
-    for i, (pi, mi, vol, dvdx, hA, ui) in enumerate((
-        (p1, m1, mp.V1_dead + mp.A1 * (xp - mp.x_low), mp.A1, mp.hA1, u1),
-        (p2, m2, mp.V2_dead + mp.A2 * (mp.x_high - xp), -mp.A2, mp.hA2, u2),
-    )):
-        t = pi * vol / (mi * R_AIR)
-        md, h, md_p, md_t, h_p, h_t = _chamber_flows_partials(mp, pi, t, ui)
-        t_p = t / pi
-        t_m = -t / mi
-        t_x = t * dvdx / vol
-        vdot = dvdx * vel  # dV/dt
-        inv_v = 1.0 / vol
-        # dp_i/dt = (kR H - k p vdot + (k-1) hA (T_amb - T)) / V
-        out[i, i] = (_KR * (h_p + h_t * t_p) - _K * vdot - _KM1 * hA * t_p) * inv_v
-        out[i, 2 + i] = (_KR * h_t * t_m - _KM1 * hA * t_m) * inv_v
-        num = _KR * h - _K * pi * vdot + _KM1 * hA * (mp.T_amb - t)
-        out[i, 4] = (_KR * h_t * t_x - _KM1 * hA * t_x) * inv_v - num * dvdx * inv_v * inv_v
-        if free:
-            out[i, 5] = -_K * pi * dvdx * inv_v
-        # dm_i/dt = mdot
-        out[2 + i, i] = md_p + md_t * t_p
-        out[2 + i, 2 + i] = md_t * t_m
-        out[2 + i, 4] = md_t * t_x
-    if free:
-        out[4, 5] = 1.0
-        out[5, 0] = mp.A1 / m
-        out[5, 1] = -mp.A2 / m
-        out[5, 5] = -mp.d_f / m
+    buf = np.empty((6, 6))
+    jacobian_floats(model_constants(mp), float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]),
+                    float(x[5]), float(cc[0]), _sat(u[0]), _sat(u[1]), 1.0, 0.0, buf)
+    out[...] = buf
     return out
 
 
@@ -481,180 +956,15 @@ def propagate(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt
     """State after ``dt`` s with ``u`` held: explicit-Euler substeps (module doc). ``out`` may be ``x``.
 
     ``cc = [p_c, m_c, V_c]`` (control chamber) is advanced **in place** along the same substeps.
-    The substep body is :func:`_rates` + Euler + impacts + :func:`_clip_pm` +
-    :func:`control_step`, inlined with the constants bound to locals (this is the
-    observers' hot loop); ``tests`` check it against the plain composition.
+    The arithmetic is :func:`propagate_floats` (the observers' hot loop), which ``tests``
+    check against the plain composition :func:`propagate_reference`.
     """
     if out is None:
         out = np.empty(6)
-    p1, p2, m1, m2, xp, v = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
-    pc, mc = float(cc[0]), float(cc[1])
-    u1, u2 = _sat(u[0]), _sat(u[1])
-    n = n_substeps(mp, dt)
-    h = dt / n if n else 0.0
-    flow = iso6358_mass_flow
-    x_low, x_high = mp.x_low, mp.x_high
-    A1, A2, A_c = mp.A1, mp.A2, mp.A_c
-    V1d, V2d = mp.V1_dead, mp.V2_dead
-    Vc_top = mp.Vc_dead + A_c * x_high  # control volume with the FP on its shoulder
-    p_sup, T_sup, p_atm, T_amb = mp.p_sup, mp.T_sup, mp.p_atm, mp.T_amb
-    b = mp.b
-    c_feed, b_feed = mp.C_feed, mp.b_feed
-    cs1, cs2 = u1 * mp.C_in, u2 * mp.C_in
-    ce1, ce2 = (1.0 - u1) * mp.C_ex, (1.0 - u2) * mp.C_ex
-    kh1, kh2, khc = _KM1 * mp.hA1, _KM1 * mp.hA2, _KM1 * mp.hA_c
-    d_f = mp.d_f
-    m_free_lo = mp.m_MP
-    m_free_hi = mp.m_MP + mp.m_FP
-    f_atm = p_atm * (A1 - A2)
-    p_lo, p_hi = 0.5 * p_atm, 1.2 * p_sup
-    pc_hi = PC_MAX_REL * p_sup
-    r_tmax, r_tmin = R_AIR * T_MAX_K, R_AIR * T_MIN_K
-    kr, kk = _KR, _K
-    inv_r = 1.0 / R_AIR
-    v1 = V1d + A1 * (xp - x_low)
-    v2 = V2d + A2 * (x_high - xp)
-    vc = float(cc[2])
-    for _ in range(n):
-        t1 = p1 * v1 * inv_r / m1
-        t2 = p2 * v2 * inv_r / m2
-        tc = pc * vc * inv_r / mc
-        # chamber 1 flows (see chamber_flows)
-        md1 = h1 = 0.0
-        if cs1 > 0.0:
-            if p_sup >= p1:
-                q = flow(p_sup, T_sup, p1, cs1, b)
-                md1 += q
-                h1 += T_sup * q
-            else:
-                q = flow(p1, t1, p_sup, cs1, b)
-                md1 -= q
-                h1 -= t1 * q
-        if ce1 > 0.0:
-            if p1 >= p_atm:
-                q = flow(p1, t1, p_atm, ce1, b)
-                md1 -= q
-                h1 -= t1 * q
-            else:
-                q = flow(p_atm, T_amb, p1, ce1, b)
-                md1 += q
-                h1 += T_amb * q
-        md2 = h2 = 0.0
-        if cs2 > 0.0:
-            if p_sup >= p2:
-                q = flow(p_sup, T_sup, p2, cs2, b)
-                md2 += q
-                h2 += T_sup * q
-            else:
-                q = flow(p2, t2, p_sup, cs2, b)
-                md2 -= q
-                h2 -= t2 * q
-        if ce2 > 0.0:
-            if p2 >= p_atm:
-                q = flow(p2, t2, p_atm, ce2, b)
-                md2 -= q
-                h2 -= t2 * q
-            else:
-                q = flow(p_atm, T_amb, p2, ce2, b)
-                md2 += q
-                h2 += T_amb * q
-        # control chamber feed (see control_flows)
-        if p_sup >= pc:
-            mdc = flow(p_sup, T_sup, pc, c_feed, b_feed)
-            hc = T_sup * mdc
-        else:
-            mdc = -flow(pc, tc, p_sup, c_feed, b_feed)
-            hc = tc * mdc
-        # mechanics and mode (see mech_mode)
-        f_p = p1 * A1 - p2 * A2 - f_atm
-        f_fp = (pc - p_atm) * A_c
-        if xp > 0.0:
-            fn = f_p - f_fp - d_f * v
-            m = m_free_hi
-        else:
-            fn = f_p - d_f * v
-            m = m_free_lo
-        if ((xp <= x_low and v <= 0.0 and fn <= 0.0) or (xp >= x_high and v >= 0.0 and fn >= 0.0)
-                or (xp == 0.0 and v == 0.0 and f_p > 0.0 and f_p - f_fp < 0.0)):
-            dx = dv = 0.0
-        else:
-            dx = v
-            dv = fn / m
-        dp1 = (kr * h1 - kk * p1 * A1 * dx + kh1 * (T_amb - t1)) / v1
-        dp2 = (kr * h2 + kk * p2 * A2 * dx + kh2 * (T_amb - t2)) / v2
-        # Euler substep
-        x_old = xp
-        p1 += h * dp1
-        p2 += h * dp2
-        m1 += h * md1
-        m2 += h * md2
-        xp += h * dx
-        v += h * dv
-        if xp <= x_low:
-            xp = x_low
-            if v < 0.0:
-                v = 0.0
-        elif xp >= x_high:
-            xp = x_high
-            if v > 0.0:
-                v = 0.0
-        elif x_old > 0.0 >= xp:
-            # crossing the detent from above: the FP lands on its shoulder; capture if it holds
-            f_p = p1 * A1 - p2 * A2 - f_atm
-            if f_p > 0.0 and f_p - f_fp < 0.0:
-                xp = 0.0
-                v = 0.0
-        v1 = V1d + A1 * (xp - x_low)
-        v2 = V2d + A2 * (x_high - xp)
-        # control chamber (see control_step): feed + wall heat, work of the actual FP stroke
-        vcn = Vc_top - A_c * xp if xp > 0.0 else Vc_top
-        dvc = vcn - vc
-        pc += (h * (kr * hc + khc * (T_amb - tc)) - kk * pc * dvc * (1.0 - _KH1 * dvc / vc)) / vc
-        mc += h * mdc
-        vc = vcn
-        # keep p and the implied temperature physical (see _clip_pm)
-        if p1 < p_lo:
-            p1 = p_lo
-        elif p1 > p_hi:
-            p1 = p_hi
-        if p2 < p_lo:
-            p2 = p_lo
-        elif p2 > p_hi:
-            p2 = p_hi
-        if pc < p_lo:
-            pc = p_lo
-        elif pc > pc_hi:
-            pc = pc_hi
-        q = p1 * v1 / r_tmax
-        if not m1 >= q:
-            m1 = q
-        else:
-            q = p1 * v1 / r_tmin
-            if m1 > q:
-                m1 = q
-        q = p2 * v2 / r_tmax
-        if not m2 >= q:
-            m2 = q
-        else:
-            q = p2 * v2 / r_tmin
-            if m2 > q:
-                m2 = q
-        q = pc * vc / r_tmax
-        if not mc >= q:
-            mc = q
-        else:
-            q = pc * vc / r_tmin
-            if mc > q:
-                mc = q
-    out[0] = p1
-    out[1] = p2
-    out[2] = m1
-    out[3] = m2
-    out[4] = xp
-    out[5] = v
-    cc[0] = pc
-    cc[1] = mc
-    cc[2] = vc
+    r = propagate_floats(model_constants(mp), float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]),
+                         float(x[5]), float(cc[0]), float(cc[1]), float(cc[2]), _sat(u[0]), _sat(u[1]), float(dt))
+    out[0], out[1], out[2], out[3], out[4], out[5] = r[:6]
+    cc[0], cc[1], cc[2] = r[6:]
     return out
 
 
@@ -697,47 +1007,78 @@ def propagate_reference(mp: GearboxModelParams, x: Sequence[float], u: Sequence[
     return np.array([p1, p2, m1, m2, xp, v]), ccn
 
 
+_POWER_PLANS: dict[int, tuple[tuple[tuple[int, int, int], ...], int]] = {}
+
+
+def _power_plan(n: int) -> tuple[tuple[tuple[int, int, int], ...], int]:
+    """Binary exponentiation of ``a^n`` as products ``(i, j, k): buf_k = buf_i buf_j`` over the
+    buffers ``[a, w0, w1, w2]`` (no copies), and the index of the result."""
+    plan = _POWER_PLANS.get(n)
+    if plan is not None:
+        return plan
+    steps = []
+    base, acc = 0, -1
+    m = n
+    while True:
+        if m & 1:
+            if acc < 0:
+                acc = base
+            else:
+                t = next(b for b in (1, 2, 3) if b not in (base, acc))
+                steps.append((acc, base, t))
+                acc = t
+        m >>= 1
+        if not m:
+            break
+        t = next(b for b in (1, 2, 3) if b not in (base, acc))
+        steps.append((base, base, t))
+        base = t
+    plan = (tuple(steps), acc)
+    _POWER_PLANS[n] = plan
+    return plan
+
+
+def matrix_power(a: np.ndarray, n: int, work: np.ndarray) -> np.ndarray:
+    """``a^n`` (n >= 1) by binary exponentiation into ``work`` ((3, 6, 6)); no copies.
+
+    Returns the array that holds the result: ``a`` itself for n = 1, else one of ``work``
+    (``a`` is not modified). n = 10 (1 ms in 100 µs substeps) costs 4 products,
+    ``a^2 ((a^2)^2)^2``, each an ``ndarray.dot`` with a positional ``out`` (~0.25 µs;
+    ``np.dot(..., out=...)`` costs ~0.4 µs).
+    """
+    if n == 1:
+        return a
+    steps, res = _power_plan(n)
+    bufs = (a, work[0], work[1], work[2])
+    for i, j, k in steps:
+        bufs[i].dot(bufs[j], bufs[k])
+    return bufs[res]
+
+
 def transition_jacobian(mp: GearboxModelParams, x: Sequence[float], u: Sequence[float], dt: float,
                         cc: Sequence[float], out: np.ndarray | None = None,
                         work: np.ndarray | None = None) -> np.ndarray:
     """Discrete transition Jacobian ``F = (I + h J(x, cc))^n`` of :func:`propagate` (6x6).
 
     Call it *before* :func:`propagate` (which advances ``cc``). ``work``: optional
-    preallocated (3, 6, 6) scratch array (no allocation if given).
+    preallocated (4, 6, 6) scratch array (no allocation if given). The same arithmetic
+    as the fast EKF's (:func:`jacobian_floats` with ``h``, then :func:`matrix_power`).
     """
     if out is None:
         out = np.empty((6, 6))
-    if work is None:
-        work = np.empty((3, 6, 6))
+    if work is None or work.shape[0] < 4:
+        work = np.empty((4, 6, 6))
     n = n_substeps(mp, dt)
     if n == 0:
         out.fill(0.0)
         out.flat[::7] = 1.0
         return out
     h = dt / n
-    base = work[0]
-    jacobian(mp, x, u, cc, out=base)
-    base *= h
-    base.flat[::7] += 1.0  # I + h J
-    if n == 1:
-        out[...] = base
-        return out
-    # binary exponentiation: out = base^n
-    tmp = work[1]
-    acc_set = False
-    while True:
-        if n & 1:
-            if acc_set:
-                np.dot(out, base, out=tmp)
-                out[...] = tmp
-            else:
-                out[...] = base
-                acc_set = True
-        n >>= 1
-        if not n:
-            break
-        np.dot(base, base, out=tmp)
-        base[...] = tmp
+    base = work[3]
+    jacobian_floats(model_constants(mp), float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]),
+                    float(x[5]), float(cc[0]), _sat(u[0]), _sat(u[1]), h, 1.0, base)
+    res = matrix_power(base, n, work)
+    out[...] = res
     return out
 
 
@@ -815,7 +1156,11 @@ __all__ = [
     "n_substeps",
     "f",
     "jacobian",
+    "jacobian_floats",
+    "model_constants",
     "propagate",
+    "propagate_floats",
+    "matrix_power",
     "propagate_reference",
     "transition_jacobian",
     "bound_state",
@@ -841,7 +1186,9 @@ class ValveDelay:
     The command history is a preallocated ring of (time, command) entries written only
     when the command changes, with room for a change every quarter of the nominal step
     over the longest delay (a smaller step that toggles every tick for longer than that
-    would see its oldest changes forgotten: the oldest kept one is used).
+    would see its oldest changes forgotten: the oldest kept one is used). It is kept in
+    Python lists (this runs every tick; numpy element access is slow); ``out`` and
+    ``target`` are numpy copies of ``out_f`` and the target, updated by :meth:`step`.
     """
 
     def __init__(self, n_channels: int, delay_on_s: float, delay_off_s: float, dt_s: float,
@@ -850,69 +1197,102 @@ class ValveDelay:
         self.delay_off = float(delay_off_s)
         self.ramp = float(ramp_s)
         n = int(math.ceil(4.0 * max(self.delay_on, self.delay_off) / max(dt_s, 1e-9))) + 8
-        self._t = np.full(n, -math.inf)
-        self._u = np.zeros((n, n_channels))
+        self._n = n
+        self._nc = int(n_channels)
+        self._t = [-math.inf] * n
+        self._u = [[0.0] * n_channels for _ in range(n)]
         self._head = -1
+        self._settled = -1  # ring index of the command the valves have settled on (-1: moving)
         self._now = 0.0
         self._open = [0.0] * n_channels  # opening at _now (ramp state)
+        self._tg = [0.0] * n_channels
+        self._pack = struct.Struct(f"{n_channels}d").pack_into
         self.target = np.zeros(n_channels)  # opening the valves travel towards (after the dead time)
         self.out = np.zeros(n_channels)
+        self.out_f = [0.0] * n_channels  # the same as ``out``, as Python floats
 
     def reset(self, u0: float = 0.0) -> None:
         """Forget the history: the valves have held ``u0`` forever."""
-        self._t.fill(-math.inf)
-        self._u.fill(u0)
+        u0 = float(u0)
+        for i in range(self._n):
+            self._t[i] = -math.inf
+            row = self._u[i]
+            for c in range(self._nc):
+                row[c] = u0
         self._head = -1
+        self._settled = -1
         self._now = 0.0
-        for c in range(len(self._open)):
+        for c in range(self._nc):
             self._open[c] = u0
+            self._tg[c] = u0
+            self.out_f[c] = u0
         self.target.fill(u0)
         self.out.fill(u0)
 
-    def _at(self, t: float) -> np.ndarray:
+    def _at(self, t: float) -> list[float]:
         """Command in force at time t (the newest entry not after t; the oldest if none)."""
-        n = self._t.shape[0]
+        n = self._n
+        ts = self._t
         i = self._head
         for _ in range(n):
-            if self._t[i] <= t:
+            if ts[i] <= t:
                 return self._u[i]
-            i = (i - 1) % n
+            i = i - 1 if i else n - 1
         return self._u[(self._head + 1) % n]
 
     def step(self, u, dt_s: float) -> np.ndarray:
         """Record ``u`` as commanded now, return the mean effective opening over the next ``dt_s``, advance."""
-        nc = self.out.shape[0]
+        nc = self._nc
+        hist = self._u
         head = self._head
         changed = head < 0
         if not changed:
-            last = self._u[head]
+            last = hist[head]
             for c in range(nc):
                 if float(u[c]) != last[c]:
                     changed = True
                     break
+            if not changed and self._settled == head:
+                # steady: the newest command is older than both delays (so it is the target) and
+                # every opening has reached it, so the output is the target again (the full path
+                # below would compute exactly that)
+                now = self._now
+                t_head = self._t[head]
+                if t_head <= now - self.delay_on and t_head <= now - self.delay_off:
+                    self._now = now + dt_s
+                    return self.out
+        self._settled = -1
         if changed:
-            head = (head + 1) % self._t.shape[0]
+            head = (head + 1) % self._n
             self._head = head
             self._t[head] = self._now
-            row = self._u[head]
+            row = hist[head]
             for c in range(nc):
-                row[c] = u[c]
-        tg = self.target
+                row[c] = float(u[c])
+        tg = self._tg
         if self.delay_on == 0.0 and self.delay_off == 0.0:
-            tg[:] = self._u[head]
+            a = b = hist[head]
+            for c in range(nc):
+                tg[c] = a[c]
         else:
             a = self._at(self._now - self.delay_on)
             b = self._at(self._now - self.delay_off)
-            if self.delay_on >= self.delay_off:
-                np.minimum(a, b, out=tg)
-            else:
-                np.maximum(a, b, out=tg)
-        out = self.out
+            lo = self.delay_on >= self.delay_off
+            for c in range(nc):
+                ga = a[c]
+                gb = b[c]
+                if ga != ga or gb != gb:  # np.minimum / np.maximum propagate NaN
+                    tg[c] = ga + gb
+                elif lo:
+                    tg[c] = ga if ga <= gb else gb
+                else:
+                    tg[c] = ga if ga >= gb else gb
+        out = self.out_f
         opening = self._open
         travel = dt_s / self.ramp if self.ramp > 0.0 else math.inf
         for c in range(nc):
             o0 = opening[c]
-            g = float(tg[c])
+            g = tg[c]
             d = g - o0
             ad = d if d >= 0.0 else -d
             if ad <= travel:  # reaches the target within the step, after a fraction fr of it
@@ -924,4 +1304,13 @@ class ValveDelay:
                 out[c] = 0.5 * (o0 + o1)
                 opening[c] = o1
         self._now += dt_s
-        return out
+        self._pack(self.target, 0, *tg)
+        self._pack(self.out, 0, *out)
+        if a is hist[head] and b is hist[head]:
+            for c in range(nc):
+                g = tg[c]
+                if not (opening[c] == g and out[c] == g):
+                    break
+            else:
+                self._settled = head
+        return self.out

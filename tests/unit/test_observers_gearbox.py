@@ -281,10 +281,11 @@ def _rel(a, b, floor):
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
 
 
+@pytest.mark.parametrize("pos_delay", [5e-4, 0.0])  # the fast update has a tau = 0 branch (shipped config)
 @pytest.mark.parametrize("dt", [1e-4, 1e-3])
-def test_fast_ekf_matches_filterpy(dt):
+def test_fast_ekf_matches_filterpy(dt, pos_delay):
     # every model/filter feature on: valve ramp, flow-proportional Q, delayed measurement
-    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, pos_delay_s=5e-4)
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, pos_delay_s=pos_delay)
     n = int(0.6 / dt)
     us, zs, _ = simulate(p, dt, n, every=max(1, int(round(1e-3 / dt))), seg_s=0.05)
     a, b = GearboxEKF(p, dt), GearboxFilterpyEKF(p, dt)
@@ -305,6 +306,30 @@ def test_fast_ekf_matches_filterpy(dt):
     assert np.allclose(a.cc, b.cc, rtol=1e-9, atol=0.0)
     assert a.estimate.valid and b.estimate.valid
     assert a.estimate.pressures_pa[0] == a.x[0] and a.estimate.position_m == a.x[4]
+
+
+@pytest.mark.parametrize("dt", [1e-4, 3e-4, 1e-3])
+def test_fast_predict_is_the_model_functions(dt):
+    # the fused float predict (Jacobian, flows, Q, propagation in one pass) is bit for bit
+    # propagate / transition_jacobian / process_noise, over every mode and a valve ramp
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0)
+    us, zs, xs = simulate(p, dt, int(0.8 / dt), seg_s=0.1)
+    assert xs[:, 4].min() == p.x_low and xs[:, 4].max() == p.x_high and (xs[:, 4] == 0.0).any()
+    ob = GearboxEKF(p, dt)
+    ob.reset(zs[0])
+    qrate = q_rate_diag(p)
+    for k in range(len(us)):
+        x0, c0, p0 = ob.x.copy(), ob.cc.copy(), ob.P.copy()
+        predict_only = k % 3 == 0
+        ob.step(us[k], None if predict_only else zs[k], dt)
+        if predict_only:
+            ue = ob.valves.out
+            cc = c0.copy()
+            F = gm.transition_jacobian(p, x0, ue, dt, cc)
+            Q = process_noise(p, x0, ue, dt, qrate)
+            assert np.array_equal(ob.x, gm.propagate(p, x0, ue, dt, cc)), k
+            assert np.array_equal(ob.cc, cc), k
+            assert np.allclose(ob.P, F @ p0 @ F.T + Q, rtol=1e-12, atol=0.0), k
 
 
 def test_ekf_converges_from_wrong_pressures():
