@@ -150,6 +150,66 @@ def _cmd_supervise(args: argparse.Namespace) -> int:
     return 0
 
 
+def _csv(kind: str, parse=str):
+    def conv(text: str):
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {kind}, got {text!r}")
+        try:
+            return [parse(t) for t in items]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {kind}, got {text!r}") from None
+    return conv
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from . import study
+
+    config = load_or_exit(args)
+    if config.plant is None:
+        print(f"error: {args.config}: the study needs a plant: section (the truth model)", file=sys.stderr)
+        raise SystemExit(2)
+    problems = []
+    for dt in args.sample_times or ():
+        if not (dt > 0 and abs(round(1e-3 / dt) * dt - 1e-3) < 1e-12 * 1e3):
+            problems.append(f"--sample-times: {dt:g} s must be > 0 and divide 1 ms")
+    try:
+        if args.observers:
+            study._check_names("observer", args.observers, study.registry.valid_names("observer"))
+        if args.cases:
+            study._check_names("case", args.cases, study.CASES)
+    except ConfigError as exc:
+        problems += list(exc.problems)
+    if problems:
+        for line in problems:
+            print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(2)
+    out = Path(args.out)
+    kw = {"seed": args.seed, "progress": not args.quiet}
+    if args.cases:
+        kw["cases"] = args.cases
+    try:
+        if args.study == "observers":
+            res = study.observer_study(config, observers=args.observers or study.DEFAULT_OBSERVERS,
+                                       sample_times_s=args.sample_times or study.SAMPLE_TIMES_S, **kw)
+            paths = study.write_observer_study(res, out, plots=not args.no_plots)
+            print(study.table1_markdown(res))
+            print(f"wall time: {res.meta['wall_time_s']} s")
+        else:
+            dt = (args.sample_times or [1e-3])[0]
+            rob = study.robustness_study(config, observers=args.observers or ("ekf",), dt_s=dt, **kw)
+            paths = study.write_robustness(rob, out)
+            print(study.robustness_markdown(rob))
+            print(f"wall time: {rob['wall_time_s']} s")
+    except ConfigError as exc:
+        for line in exc.problems:
+            print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(2)
+    for p in paths:
+        print(f"wrote: {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil-runtime", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -180,6 +240,22 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(p)
     p.add_argument("--scenario", required=True, metavar="FILE")
     p.set_defaults(func=_cmd_supervise)
+
+    p = sub.add_parser("study", help="observer study in virtual time: seed 000 Table 1 (observers) or the robustness sweep")
+    p.add_argument("study", choices=("observers", "robustness"), help="observers: Table 1 + Fig. 7 plots; "
+                   "robustness: model-error / sensor sweep")
+    add_config_args(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="where table1.* / robustness.* and plots go")
+    p.add_argument("--observers", type=_csv("observer names"), default=None, metavar="A,B",
+                   help="observers (default: observers: ekf,kf,ukf,vel_ekf; robustness: ekf)")
+    p.add_argument("--cases", type=_csv("cases"), default=None, metavar="L->N,...",
+                   help="cases (default: L->N,N->L,N->H,H->N)")
+    p.add_argument("--sample-times", type=_csv("sample times in s", float), default=None, metavar="S,S",
+                   help="observer steps in s (default: observers 1e-5,1e-4,1e-3; robustness 1e-3)")
+    p.add_argument("--seed", type=int, default=None, help="plant RNG seed (default: ecu.seed)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_study)
     return ap
 
 

@@ -17,6 +17,8 @@ OBSERVERS: dict[str, str] = {
     "ekf": "hil_runtime.observers.ekf:GearboxEKF",
     "ekf_filterpy": "hil_runtime.observers.ekf:GearboxFilterpyEKF",
     "kf": "hil_runtime.observers.kf:GearboxLinearKF",
+    "ukf": "hil_runtime.observers.ukf:GearboxUKF",
+    "vel_ekf": "hil_runtime.observers.vel_ekf:VelocityAidedEKF",
 }
 
 CONTROLLERS: dict[str, str] = {

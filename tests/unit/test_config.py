@@ -271,7 +271,9 @@ def test_unknown_plugin_names_list_valid_ones(tmp_path, good_raw):
         raw["controller"]["type"] = "bang"
         raw["plant"]["type"] = "truck"
     errs = variant(tmp_path, good_raw, edit)
-    assert "observer.type: unknown observer 'ekff'; valid: ekf, ekf_filterpy, fake_obs, fake_obs_wrong, kf, no_params" in errs
+    valid = ", ".join(sorted(registry.OBSERVERS))
+    assert "fake_obs" in valid and "ekf" in valid
+    assert f"observer.type: unknown observer 'ekff'; valid: {valid}" in errs
     assert any(e.startswith("controller.type: unknown controller 'bang'; valid: ") and "gearbox_shift" in e for e in errs)
     assert any(e.startswith("plant.type: unknown plant 'truck'; valid: fake_plant, fake_plant_wrong, gearbox") for e in errs)
 
