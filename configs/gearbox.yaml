@@ -103,10 +103,15 @@ observer:
     sigma_pdot: 5.0e+6     # Pa/s, pressure-rate model error per chamber not tied to the valve flow (work term,
                            #   volume errors, unmodelled valve dynamics); the flow errors are in sigma_flow_rel
     sigma_mdot: 1.0e-3     # kg/s, mass-flow model error: ~10 % of the choked supply flow (~0.01 kg/s)
-    sigma_flow_rel: 1.0    # 1, valve-flow error relative to the modelled flow (10-15 % conductance errors,
-                           #   scaled up because a conductance error is a bias, not white: ~sqrt(fill time / tau))
+    sigma_flow_rel: 0.5    # 1, valve-flow error relative to the modelled flow (10-15 % conductance errors,
+                           #   scaled up because a conductance error is a bias, not white: ~sqrt(fill time / tau));
+                           #   1.0 before issue 4: 0.5 with sigma_acc 150 puts force errors into the acceleration
+                           #   rather than into p2 (robustness sweep N->H ch2 26 -> 8 kPa; closed-loop SIL
+                           #   16.4/16.5 -> 17.3/18.2 kPa)
     sigma_xdot: 1.0e-3     # m/s, position-rate error (x' = v is exact; small slack for the FP/stop modes)
-    sigma_acc: 60.0        # m/s^2, acceleration error: Coulomb friction (~50-100 N) lumped as viscous, on 1.5-1.75 kg
+    sigma_acc: 150.0       # m/s^2, acceleration error: Coulomb friction (~50-100 N) lumped as viscous, on 1.5-1.75 kg,
+                           #   plus the air-spring / FP force errors (60 before issue 4; 120..200 x flow_rel 0.4..0.7
+                           #   all leave 1 failing single-group cell of the +-10 % sweep)
     tau_model_s: 1.0e-3    # s, correlation time of those model errors (~ the valve/flow time scale)
     # --- measurement noise: R = pos_noise_std^2 + pos_quant^2 / 12
     pos_noise_std: 2.0e-5  # m, position sensor noise (0.02 mm)
@@ -118,6 +123,13 @@ observer:
     p0_mass_corr: 0.9      # 1, p/m error correlation at reset (temperature ~ ambient)
     x0_std: 1.0e-4         # m, initial position std (reset uses the measured position)
     v0_std: 0.05           # m/s, initial velocity std (reset from rest)
+    # --- supply pressure as a 7th EKF state (random walk): OFF. Tried for issue 4 (p_sup +-10 % rows): the
+    #     state absorbs the fill-rate errors of C_in/C_ex (a fill rate ~ C_in p_sup), and the shipped model's
+    #     N->L / N->H cells went from 7-8 kPa to 180-190 kPa (docs/observer-study.md); a measured supply
+    #     pressure as an observer input is the fix
+    psup_std: 0.0          # Pa, initial std of the supply estimate; > 0 enables the state
+    sigma_psup: 0.0        # Pa/s^0.5, its random-walk std
+    psup_bound_rel: 0.3    # 1, the estimate is kept within p_sup (1 +- 0.3)
 
 # Shift controller (hil_runtime.controllers.gearbox_shift): on/off valve logic that uses
 # the EKF's pressure and velocity estimates (seed 000's stated future work). Its force

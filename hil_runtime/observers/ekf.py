@@ -32,6 +32,12 @@ together, and vanish at equilibrium, so the filter knows *which* chamber's press
 uncertain when the motion reveals a force error (closed-loop SIL: ch1/ch2 RMSE 18.8/19.6
 -> 16.4/16.5 kPa). Both filters build the same Q at the start-of-step state.
 ``R = sigma_pos^2 + q_pos^2 / 12`` (sensor noise plus uniform quantization).
+
+Optional supply-pressure state (``psup_std > 0``; off in the shipped config): ``x = [p1, p2, m1,
+m2, x, v, p_sup]``, p_sup a random walk (``sigma_psup``) the model runs at
+(:func:`~.gearbox_model.supply_constants`), ``F`` from
+:func:`~.gearbox_model.supply_transition_jacobian`, the generic Joseph update; both filters the same
+maths (test). Off because it absorbs the control model's conductance errors (docs/observer-study.md).
 """
 
 from __future__ import annotations
@@ -99,6 +105,16 @@ class GearboxObserverParams(GearboxModelParams):
         doc="initial correlation of pressure and mass errors (temperature near ambient at reset)")
     x0_std: float = param(1e-4, unit="m", min=0.0, max=0.1, doc="initial position std after reset")
     v0_std: float = param(0.05, unit="m/s", min=0.0, max=10.0, doc="initial velocity std after reset")
+    psup_std: float = param(
+        0.0, unit="Pa", min=0.0, max=1e6,
+        doc="initial std of the supply-pressure estimate; > 0 adds p_sup as a 7th EKF state (a random walk "
+            "starting at p_sup; the seed's six states stay the first six), 0: p_sup is the known constant")
+    sigma_psup: float = param(
+        0.0, unit="Pa/s^0.5", min=0.0, max=1e7,
+        doc="random-walk std of the supply-pressure state (Q = sigma_psup^2 dt; only with psup_std > 0)")
+    psup_bound_rel: float = param(
+        0.3, unit="1", min=0.0, min_exclusive=True, max=0.9,
+        doc="the supply-pressure estimate is kept within p_sup (1 +- psup_bound_rel) (only with psup_std > 0)")
 
 
 def model_params(p: GearboxObserverParams) -> GearboxModelParams:
@@ -169,6 +185,27 @@ def initial_covariance(p: GearboxObserverParams, x: Sequence[float], out: np.nda
     return out
 
 
+def supply_state_enabled(p: GearboxObserverParams) -> bool:
+    """Whether the EKFs carry the supply pressure as a 7th state (``psup_std > 0``)."""
+    return float(p.psup_std) > 0.0
+
+
+def supply_bounds(p: GearboxObserverParams) -> tuple[float, float]:
+    """Bounds of the supply-pressure state: ``p_sup (1 -+ psup_bound_rel)``, at least 1.05 p_atm."""
+    lo = max(p.p_sup * (1.0 - p.psup_bound_rel), 1.05 * p.p_atm)
+    return lo, p.p_sup * (1.0 + p.psup_bound_rel)
+
+
+def initial_covariance_supply(p: GearboxObserverParams, x: Sequence[float], out: np.ndarray | None = None) -> np.ndarray:
+    """P0 (7x7) of the supply-estimating EKF: :func:`initial_covariance` plus ``psup_std^2``."""
+    if out is None:
+        out = np.empty((7, 7))
+    out.fill(0.0)
+    out[:6, :6] = initial_covariance(p, x[:6])
+    out[6, 6] = p.psup_std ** 2
+    return out
+
+
 def _fill_estimate(est, x: np.ndarray) -> None:
     est.position_m = float(x[4])
     est.velocity_m_s = float(x[5])
@@ -225,12 +262,22 @@ class GearboxEKF(Observer):
 
     def __init__(self, params: GearboxObserverParams, dt_s: float) -> None:
         super().__init__(params, dt_s)
-        self.x = np.zeros(6)
-        self.P = np.zeros((6, 6))
+        self._supply = supply_state_enabled(params)
+        nx = 7 if self._supply else 6
+        self.x = np.zeros(nx)
+        self.P = np.zeros((nx, nx))
         self.cc = np.empty(3)  # control-chamber sub-state [p_c, m_c, V_c] (model, not a filter state)
         self._A = np.zeros((6, 6))  # I + h J (the substep map's Jacobian)
         self._work = np.empty((3, 6, 6))  # matrix_power's buffers
-        self._tmp = np.empty((6, 6))
+        self._tmp = np.empty((nx, nx))
+        self._k = np.empty(nx)  # scalar-update scratch (also what subclasses' extra updates use)
+        if self._supply:
+            self._a6 = np.empty(36)
+            self._A7 = np.zeros((7, 7))
+            self._work7 = np.empty((3, 7, 7))
+            self._Q7 = np.zeros((7, 7))
+            self._col = np.empty(7)
+            self._row = np.empty(7)
         self.valves = gm.ValveDelay(2, params.valve_delay_on_s, params.valve_delay_off_s, dt_s,
                                      params.valve_ramp_s)
         self.reset(0.0)
@@ -248,10 +295,64 @@ class GearboxEKF(Observer):
         self.R = measurement_variance(p)
         self._tau = float(p.pos_delay_s)
         self.valves.reset()
-        gm.rest_state(p, position_m, out=self.x)
-        gm.control_rest_state(p, position_m, out=self.cc)
-        initial_covariance(p, self.x, out=self.P)
+        if self._supply:
+            self.x[6] = p.p_sup
+            self._psup_q = float(p.sigma_psup) ** 2
+            self._psup_lo, self._psup_hi = supply_bounds(p)
+            gm.rest_state(p, position_m, out=self.x[:6])
+            gm.control_rest_state(p, position_m, out=self.cc)
+            initial_covariance_supply(p, self.x, out=self.P)
+        else:
+            gm.rest_state(p, position_m, out=self.x)
+            gm.control_rest_state(p, position_m, out=self.cc)
+            initial_covariance(p, self.x, out=self.P)
         _fill_estimate(self.estimate, self.x)
+
+    @property
+    def supply_pressure_pa(self) -> float:
+        """The supply pressure the model runs at: the 7th state's estimate, else ``params.p_sup``."""
+        return float(self.x[6]) if self._supply else float(self.params.p_sup)
+
+    def _step_supply(self, u1: float, u2: float, z: float | None, dt: float) -> None:
+        """One step of the supply-estimating EKF (7 states; the same maths as the filterpy reference)."""
+        x = self.x
+        P = self.P
+        c = gm.supply_constants(self._c, float(x[6]))
+        F, flows0 = gm.supply_transition_jacobian(c, x, self.cc, u1, u2, dt, self._a6, self._A7, self._work7)
+        Q = self._Q7
+        Q.fill(0.0)
+        if flows0 is not None:
+            for i in range(6):
+                Q[i, i] = self._qrate[i] * dt
+            a = self._flow_rel
+            if a > 0.0:
+                cq = self._tau_model * dt
+                md1, h1, md2, h2 = flows0
+                xp = float(x[4])
+                for i, md, hh, vol in ((0, md1, h1, c[5] + c[2] * (xp - c[0])),
+                                       (1, md2, h2, c[6] + c[3] * (c[1] - xp))):
+                    gp = a * _KR * hh / vol
+                    gmd = a * md
+                    Q[i, i] += cq * gp * gp
+                    Q[i, 2 + i] = Q[2 + i, i] = cq * gp * gmd
+                    Q[2 + i, 2 + i] += cq * gmd * gmd
+            Q[6, 6] = self._psup_q * dt
+            r = gm.propagate_floats(c, *_S6.unpack_from(x), *_S3.unpack_from(self.cc), u1, u2, dt, flows0)
+            _S6.pack_into(x, 0, *r[:6])
+            _S3.pack_into(self.cc, 0, *r[6:])
+        tmp = self._tmp
+        F.dot(P, tmp)
+        tmp.dot(F.T, P)
+        P += Q
+        if z is not None:
+            scalar_position_update(x, P, float(z), self.R, self._tau, self._k, self._col, self._row, tmp)
+            gm.bound_state(self.params, x)
+            ps = float(x[6])
+            if not ps >= self._psup_lo:
+                x[6] = self._psup_lo
+            elif ps > self._psup_hi:
+                x[6] = self._psup_hi
+        _fill_estimate(self.estimate, x)
 
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
         c = self._c
@@ -269,6 +370,9 @@ class GearboxEKF(Observer):
         elif u2 > 1.0:
             u2 = 1.0
         dt = float(dt_s)
+        if self._supply:
+            self._step_supply(u1, u2, z, dt)
+            return
         p1, p2, m1, m2, xp, v = _S6.unpack_from(self.x)
         pc, mc, vc = _S3.unpack_from(self.cc)
         if dt > 0.0:
@@ -503,12 +607,16 @@ class GearboxFilterpyEKF(Observer):
 
     def __init__(self, params: GearboxObserverParams, dt_s: float) -> None:
         super().__init__(params, dt_s)
-        self.kf = ExtendedKalmanFilter(dim_x=6, dim_z=1)
+        self._supply = supply_state_enabled(params)
+        nx = 7 if self._supply else 6
+        self._nx = nx
+        self.kf = ExtendedKalmanFilter(dim_x=nx, dim_z=1)
         self.kf.predict_x = self._predict_x  # nonlinear propagation instead of F x + B u
         self.kf.R = np.array([[measurement_variance(params)]])
         self._qrate = q_rate_diag(params)
         self._dt = float(dt_s)
-        self._H = np.zeros((1, 6))
+        self._mp = params  # the model's params for this step (the supply at its estimate, if a state)
+        self._H = np.zeros((1, nx))
         self._H[0, _IX] = 1.0
         self._H[0, _IV] = -params.pos_delay_s
         self.cc = np.empty(3)  # control-chamber sub-state [p_c, m_c, V_c] (model, not a filter state)
@@ -526,7 +634,11 @@ class GearboxFilterpyEKF(Observer):
         return self.kf.P
 
     def _predict_x(self, u=0) -> None:
-        self.kf.x = gm.propagate(self.params, self.kf.x[:, 0], u, self._dt, self.cc).reshape(6, 1)
+        x = self.kf.x[:, 0]
+        xn = gm.propagate(self._mp, x[:6], u, self._dt, self.cc)
+        if self._supply:
+            xn = np.append(xn, x[6])
+        self.kf.x = xn.reshape(self._nx, 1)
 
     def _hjac(self, x: np.ndarray) -> np.ndarray:
         return self._H
@@ -538,23 +650,51 @@ class GearboxFilterpyEKF(Observer):
         self.valves.reset()
         x = gm.rest_state(self.params, position_m)
         gm.control_rest_state(self.params, position_m, out=self.cc)
-        self.kf.x = x.reshape(6, 1).copy()
-        self.kf.P = initial_covariance(self.params, x)
+        if self._supply:
+            x = np.append(x, self.params.p_sup)
+            self.kf.P = initial_covariance_supply(self.params, x)
+        else:
+            self.kf.P = initial_covariance(self.params, x)
+        self.kf.x = x.reshape(self._nx, 1).copy()
         _fill_estimate(self.estimate, x)
+
+    @property
+    def supply_pressure_pa(self) -> float:
+        """The supply pressure the model runs at: the 7th state's estimate, else ``params.p_sup``."""
+        return float(self.kf.x[6, 0]) if self._supply else float(self.params.p_sup)
 
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
         mp = self.params
         ue = self.valves.step(u, dt_s)
         uu = np.array([float(ue[0]), float(ue[1])])
         self._dt = float(dt_s)
-        self.kf.F = gm.transition_jacobian(mp, self.kf.x[:, 0], uu, dt_s, self.cc)
-        self.kf.Q = process_noise(mp, self.kf.x[:, 0], uu, dt_s, self._qrate)
+        if self._supply:
+            # the model at the supply estimate; F = [[F6, dx/dp_sup], [0, 1]], Q = [[Q6, 0], [0, sigma^2 dt]]
+            x = self.kf.x[:, 0]
+            mp = dataclasses.replace(self.params, p_sup=float(x[6]))
+            self._mp = mp
+            F, _ = gm.supply_transition_jacobian(gm.model_constants(mp), x, self.cc, gm._sat(uu[0]), gm._sat(uu[1]),
+                                                 self._dt, np.empty(36), np.zeros((7, 7)), np.empty((3, 7, 7)))
+            self.kf.F = F.copy()
+            Q = np.zeros((7, 7))
+            if self._dt > 0.0:
+                Q[:6, :6] = process_noise(mp, x[:6], uu, dt_s, self._qrate)
+                Q[6, 6] = self.params.sigma_psup ** 2 * self._dt
+            self.kf.Q = Q
+        else:
+            self.kf.F = gm.transition_jacobian(mp, self.kf.x[:, 0], uu, dt_s, self.cc)
+            self.kf.Q = process_noise(mp, self.kf.x[:, 0], uu, dt_s, self._qrate)
         self.kf.predict(uu)
         if z is not None:
             self.kf.update(float(z), self._hjac, self._hx)
-            gm.bound_state(mp, self.kf.x[:, 0])
+            x = self.kf.x[:, 0]
+            gm.bound_state(self.params, x)
+            if self._supply:
+                lo, hi = supply_bounds(self.params)
+                x[6] = min(max(float(x[6]), lo), hi)
         _fill_estimate(self.estimate, self.kf.x[:, 0])
 
 
 __all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "model_params",
-           "q_rate_diag", "process_noise", "measurement_variance", "initial_covariance", "scalar_position_update"]
+           "q_rate_diag", "process_noise", "measurement_variance", "initial_covariance", "scalar_position_update",
+           "supply_state_enabled", "supply_bounds", "initial_covariance_supply"]

@@ -308,6 +308,57 @@ def test_fast_ekf_matches_filterpy(dt, pos_delay):
     assert a.estimate.pressures_pa[0] == a.x[0] and a.estimate.position_m == a.x[4]
 
 
+@pytest.mark.parametrize("pos_delay", [5e-4, 0.0])
+@pytest.mark.parametrize("dt", [1e-4, 1e-3])
+def test_fast_ekf_matches_filterpy_with_supply_state(dt, pos_delay):
+    # psup_std > 0: p_sup is a 7th state (random walk), the seed's six states stay the first six
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, pos_delay_s=pos_delay,
+                              psup_std=1e5, sigma_psup=2e4)
+    n = int(0.6 / dt)
+    us, zs, _ = simulate(p, dt, n, every=max(1, int(round(1e-3 / dt))), seg_s=0.05)
+    a, b = GearboxEKF(p, dt), GearboxFilterpyEKF(p, dt)
+    a.reset(zs[0])
+    b.reset(zs[0])
+    assert a.x.shape == (7,) and a.P.shape == (7, 7) and b.x.shape == (7,)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P) and a.x[6] == p.p_sup
+    floor_x = np.array([1.0, 1.0, 1e-9, 1e-9, 1e-9, 1e-9, 1.0])
+    worst_x = worst_p = 0.0
+    moved = False
+    for k in range(n):
+        a.step(us[k], zs[k], dt)
+        b.step(us[k], zs[k], dt)
+        worst_x = max(worst_x, _rel(a.x, b.x, floor_x))
+        d = np.sqrt(np.diag(b.P))
+        worst_p = max(worst_p, float(np.max(np.abs(a.P - b.P) / np.outer(d, d))))
+        worst_p = max(worst_p, _rel(np.diag(a.P), np.diag(b.P), 1e-300))
+        moved = moved or abs(a.x[6] - p.p_sup) > 1e3
+    assert worst_x <= 1e-9
+    assert worst_p <= 1e-9
+    assert np.allclose(a.cc, b.cc, rtol=1e-9, atol=0.0)
+    assert moved  # the supply state is really estimated (position updates reach it)
+    assert a.supply_pressure_pa == a.x[6] and b.supply_pressure_pa == pytest.approx(a.x[6], rel=1e-9)
+
+
+def test_supply_transition_jacobian_matches_finite_differences():
+    p = GearboxObserverParams()
+    c = gm.model_constants(p)
+    assert gm.supply_constants(c, 1.1e6) == gm.model_constants(dataclasses.replace(p, p_sup=1.1e6))
+    for st, u in (([3e5, 9e5, 0.0, 0.0, -0.012, 0.0], (1.0, 1.0)), ([6e5, 5e5, 0.0, 0.0, -0.005, 0.3], (1.0, 0.0))):
+        x = np.array(st)
+        v1, v2 = gm.volumes(p, x[4])
+        x[2], x[3] = x[0] * v1 / (287.0 * 293.15), x[1] * v2 / (287.0 * 293.15)
+        cc = gm.control_rest_state(p, x[4])
+        F, _ = gm.supply_transition_jacobian(c, np.append(x, p.p_sup), cc, u[0], u[1], 1e-4, np.empty(36),
+                                             np.zeros((7, 7)), np.empty((3, 7, 7)))
+        ref = gm.transition_jacobian(p, x, u, 1e-4, cc)
+        assert np.array_equal(F[:6, :6], ref) and F[6, 6] == 1.0 and not F[6, :6].any()
+        d = 100.0
+        hi = gm.propagate(dataclasses.replace(p, p_sup=p.p_sup + d), x, u, 1e-4, cc.copy())
+        lo = gm.propagate(dataclasses.replace(p, p_sup=p.p_sup - d), x, u, 1e-4, cc.copy())
+        fd = (hi - lo) / (2 * d)
+        assert np.allclose(F[:4, 6], fd[:4], rtol=1e-3, atol=0.0)
+
+
 @pytest.mark.parametrize("dt", [1e-4, 3e-4, 1e-3])
 def test_fast_predict_is_the_model_functions(dt):
     # the fused float predict (Jacobian, flows, Q, propagation in one pass) is bit for bit

@@ -67,9 +67,14 @@ def _rms_diff(a, b, mask):
     return np.sqrt(np.mean(d * d, axis=0)) / 1e3
 
 
-def test_kf_and_ekf_agree_at_10us_where_the_linearization_is_good(cfg):
+def test_kf_and_ekf_agree_at_10us_where_the_linearization_is_good():
     """H->N: a slow move against the air spring. At 10 µs the seed's linearized KF and the EKF
-    give nearly the same pressures; at 1 ms the KF's single Euler step drifts away."""
+    give nearly the same pressures; at 1 ms the KF's single Euler step drifts away.
+
+    The test is about the prediction, so it uses a tight process noise (sigma_acc 60 m/s^2,
+    flow-proportional noise 1.0): a looser Q lets the measurement update mask part of the
+    KF's discretization error (the shipped, looser Q still gives 3.4 vs 9.6 kPa)."""
+    cfg = load_config(CONFIG, ["observer.params.sigma_acc=60.0", "observer.params.sigma_flow_rel=1.0"])
     rec = study.simulate_case(cfg, "H->N", seed=1, **SHORT)
     diff = {}
     for dt in (1e-5, 1e-3):
