@@ -133,7 +133,7 @@ def _cmd_supervise(args: argparse.Namespace) -> int:
     except BusError as exc:
         print(f"hil-runtime: {exc}", file=sys.stderr)
         return 1
-    rk = RateKeeper(0.002)
+    rk = RateKeeper(min(0.005, sup.period_s / 4.0))  # steps start within 5 ms; cheap in a slow VM
     try:
         while not stop:
             rk.wait()

@@ -48,7 +48,6 @@ import struct
 from collections.abc import Sequence
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
 
 from ..params import param
 from ..physics import KAPPA_AIR, R_AIR
@@ -610,6 +609,10 @@ class GearboxFilterpyEKF(Observer):
         self._supply = supply_state_enabled(params)
         nx = 7 if self._supply else 6
         self._nx = nx
+        # imported here, not at module level: filterpy pulls in scipy.stats (~1.7 s), which
+        # the daemon's fast EKF, sim-ecu and the supervisor never need
+        from filterpy.kalman import ExtendedKalmanFilter
+
         self.kf = ExtendedKalmanFilter(dim_x=nx, dim_z=1)
         self.kf.predict_x = self._predict_x  # nonlinear propagation instead of F x + B u
         self.kf.R = np.array([[measurement_variance(params)]])
