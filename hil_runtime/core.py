@@ -233,6 +233,21 @@ class RuntimeCore:
         self.tx_count += len(out)
         return out
 
+    def shutdown(self, reason: str) -> list[tuple[int, bytes]]:
+        """Go to SAFE and return the frames that announce it: the safe command and a status frame.
+
+        Called once on the way out (signal, duration reached, error), whatever the tick
+        counters say, so the last status on the bus is always SAFE.
+        """
+        self._goto(State.SAFE, reason)
+        self.command[:] = self.safe_command
+        for i, name in enumerate(self.outputs):
+            self._cmd_values[name] = float(self.command[i])
+        out = [(self.tx_cmd.frame_id, self.tx_cmd.encode(self._cmd_values)),
+               (self.tx_status.frame_id, self.tx_status.encode(self.status_values()))]
+        self.tx_count += len(out)
+        return out
+
     def step(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> list[tuple[int, bytes]]:
         self.rx(t_s, frames)
         self.observe()

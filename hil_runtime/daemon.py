@@ -17,7 +17,7 @@ from typing import Any
 
 import can
 
-from .core import RuntimeCore, State
+from .core import RuntimeCore
 from .framelog import FrameLog
 from .recorder import Recorder, build_report
 from .rt import StopFlag, accepted_ids, drain, open_bus, own_echo_ids
@@ -98,15 +98,12 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
                               core.setpoint))
     finally:
         # safe output on the way out, whatever stopped us
-        core.command[:] = core.safe_command
-        if core.state is not State.SAFE:
-            core._goto(State.SAFE, "shutdown" if stop.signum is None else f"signal {stop.signum}")
+        reason = "shutdown" if stop.signum is None else f"signal {stop.signum}"
         try:
-            for fid, data in core.tx():
-                if fid == core.tx_cmd.frame_id or fid == core.tx_status.frame_id:
-                    m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
-                    bus.send(m, timeout=0.05)
-                    flog.frame(m)
+            for fid, data in core.shutdown(reason):
+                m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
+                bus.send(m, timeout=0.05)
+                flog.frame(m)
         except can.CanError as exc:
             log.error("could not send the safe command on shutdown: %s", exc)
         bus.shutdown()

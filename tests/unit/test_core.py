@@ -230,3 +230,15 @@ def test_observer_failure_goes_to_fault(cfg):
     core.observer.step = broken_step
     core.step(0.02, [bench.position(0.0)])
     assert core.state is State.FAULT
+
+
+def test_shutdown_announces_safe_with_command_and_status_whatever_the_tick(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    run(core, bench, 53, gear=2)  # mid status period: no status frame due this tick
+    assert core.state is State.ACTIVE
+    out = core.shutdown("signal 15")
+    cmd = decode(cfg.db, out, "ValveCommand")
+    st = decode(cfg.db, out, "RuntimeStatus")
+    assert len(cmd) == 1 and (cmd[0]["Solenoid1"], cmd[0]["Solenoid2"]) == (0, 0)
+    assert len(st) == 1 and st[0]["State"] == int(State.SAFE)
+    assert core.state_changes[-1].reason == "signal 15"
