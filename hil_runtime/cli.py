@@ -32,15 +32,25 @@ def add_config_args(ap: argparse.ArgumentParser, *, optional: bool = False) -> N
                     help="override a config value, e.g. --set loop.rate_hz=100 (repeatable)")
 
 
-def load_or_exit(args: argparse.Namespace) -> Any:
+def load_or_exit(args: argparse.Namespace, *, need_plant: bool = False) -> Any:
+    """Load and validate the config, or print every problem and exit 2.
+
+    :param need_plant: the command simulates the actuator (sil, demo, sim-ecu), so the
+        config must have a ``plant:`` section.
+    """
     from .config import load_config
 
     try:
-        return load_config(args.config, args.overrides)
+        config = load_config(args.config, args.overrides)
     except ConfigError as exc:
         for line in exc.problems:
             print(f"error: {line}", file=sys.stderr)
         raise SystemExit(2) from None
+    if need_plant and config.plant is None:
+        print(f"error: {args.config}: plant: required by this command (the simulated actuator); "
+              f"add a plant: section", file=sys.stderr)
+        raise SystemExit(2)
+    return config
 
 
 def _scenario_or_exit(config: Any, path: str) -> Any:
@@ -58,7 +68,7 @@ def _scenario_or_exit(config: Any, path: str) -> Any:
 def _cmd_sil(args: argparse.Namespace) -> int:
     from .sil import public, run_sil
 
-    config = load_or_exit(args)
+    config = load_or_exit(args, need_plant=True)
     scenario = _scenario_or_exit(config, args.scenario)
     report = run_sil(config, scenario, args.out, seed=args.seed, plots=not args.no_plots)
     print(json.dumps({k: v for k, v in public(report).items() if k in ("observer", "moves", "real_time_factor")},
@@ -85,7 +95,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if not Path(args.config).is_file():
         print(f"error: {args.config}: config not found (pass CONFIG explicitly)", file=sys.stderr)
         return 2
-    config = load_or_exit(args)
+    config = load_or_exit(args, need_plant=True)
     scenario = _scenario_or_exit(config, args.scenario)
     print(f"hil-runtime demo: {config.rig} rig, scenario {scenario.name}, SIL in virtual time "
           f"(daemon core + simulated ECU over a python-can virtual bus)")

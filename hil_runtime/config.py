@@ -91,7 +91,8 @@ class CommandFrame(_Frame):
 class SetpointFrame(_Frame):
     message: str = param(doc="DBC message carrying the setpoint (reference)")
     signal: str = param(doc="setpoint signal in that message")
-    enable_signal: str | None = param(None, doc="signal that enables closed-loop control (1) or holds the safe state (0)")
+    enable_signal: str = param(doc="signal that enables closed-loop control (1) or holds the safe state (0); "
+                                   "leaving SAFE needs it seen at 0, then 1 (re-enable)")
     timeout_periods: int = param(10, min=1, max=1000, doc=_TIMEOUT_DOC)
     period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
 
@@ -585,7 +586,10 @@ def _check_busload(p: _Problems, frames: FramesConfig, db: Any, bus: BusConfig) 
     except BusloadError as exc:
         p.add("bus.busload_limit", str(exc))
         return None
-    except (KeyError, ValueError):  # already reported by the frame checks
+    except KeyError:  # a missing message: already reported by the frame checks
+        return None
+    except ValueError as exc:  # e.g. a CAN FD frame (> 8 bytes) on this classic-CAN runtime
+        p.add("dbc", f"bus load cannot be computed: {exc}")
         return None
     return table
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from .codec import RejectCounters, RxRouter, TxFrame
 from .controllers.base import Controller, ControllerFault
+from .errors import CodecError
 from .observers.base import Observer
 
 
@@ -155,7 +156,7 @@ class RuntimeCore:
                 self.pos_last_s = t_s
             elif name == self.sp_msg:
                 self.setpoint = values[self.sp_signal]
-                self.enable = values[self.en_signal] >= 0.5 if self.en_signal else True
+                self.enable = values[self.en_signal] >= 0.5
                 self.sp_last_s = t_s
                 if self.rearm_needed and not self.enable:
                     self.rearm_needed = False
@@ -165,16 +166,17 @@ class RuntimeCore:
         if not self.observer_started:
             if self.z is None:
                 return
-            self.observer.reset(self.z)
-            self.observer_started = True
         try:
+            if not self.observer_started:
+                self.observer.reset(self.z)
+                self.observer_started = True
             self.observer.step(self.command, self.z, self.dt_s)
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
-            self._observer_failed(f"observer error: {exc}")
+        except Exception as exc:  # noqa: BLE001 - a plugin error must never stop the loop (DESIGN §8)
+            self._observer_failed(f"observer error: {type(exc).__name__}: {exc}")
             return
         est = self.observer.estimate
         if not (math.isfinite(est.position_m) and math.isfinite(est.velocity_m_s)
-                and math.isfinite(float(est.pressures_pa[0])) and math.isfinite(float(est.pressures_pa[-1]))):
+                and np.isfinite(est.pressures_pa).all()):
             self._observer_failed("observer estimate not finite")
 
     def _observer_failed(self, reason: str) -> None:
@@ -188,6 +190,8 @@ class RuntimeCore:
         sp_fresh = (t - self.sp_last_s) <= self.sp_timeout_s + 1e-9
         if self.pos_fresh and not pos_fresh:
             self.stale_events += 1
+            # the estimate has run open loop for a whole timeout: restart it from the next sample
+            self.observer_started = False
         if self.sp_fresh and not sp_fresh:
             self.stale_events += 1
         self.pos_fresh, self.sp_fresh = pos_fresh, sp_fresh
@@ -195,6 +199,9 @@ class RuntimeCore:
         if s is State.INIT:
             if self.observer_started:
                 self._goto(State.READY, "first valid position")
+        elif s is State.READY:
+            if not pos_fresh:
+                self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
         elif s is State.ACTIVE:
             if not pos_fresh:
                 self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
@@ -207,13 +214,19 @@ class RuntimeCore:
                 self._goto(State.READY, "inputs fresh, re-armed")
         if self.state is State.READY and pos_fresh and sp_fresh and self.enable and not self.rearm_needed \
                 and self.observer_started:
-            self.controller.reset(self.setpoint, self.observer.estimate)
-            self._goto(State.ACTIVE, "enabled")
+            try:
+                self.controller.reset(self.setpoint, self.observer.estimate)
+            except Exception as exc:  # noqa: BLE001 - see observe()
+                self._goto(State.SAFE, f"controller fault: {type(exc).__name__}: {exc}")
+            else:
+                self._goto(State.ACTIVE, "enabled")
         if self.state is State.ACTIVE:
             try:
                 cmd = self.controller.step(self.setpoint, self.observer.estimate, self.dt_s)
             except ControllerFault as exc:
                 self._goto(State.SAFE, f"controller fault: {exc}")
+            except Exception as exc:  # noqa: BLE001 - see observe()
+                self._goto(State.SAFE, f"controller fault: {type(exc).__name__}: {exc}")
             else:
                 self.command[:] = cmd
                 return
@@ -224,7 +237,15 @@ class RuntimeCore:
         out = []
         for i, name in enumerate(self.outputs):
             self._cmd_values[name] = float(self.command[i])
-        out.append((self.tx_cmd.frame_id, self.tx_cmd.encode(self._cmd_values)))
+        try:
+            data = self.tx_cmd.encode(self._cmd_values)
+        except CodecError as exc:  # a command the DBC cannot carry: never send it, go safe
+            self._goto(State.SAFE, f"command not encodable: {exc}")
+            self.command[:] = self.safe_command
+            for i, name in enumerate(self.outputs):
+                self._cmd_values[name] = float(self.command[i])
+            data = self.tx_cmd.encode(self._cmd_values)
+        out.append((self.tx_cmd.frame_id, data))
         if self.tick % self.status_every == 0:
             out.append((self.tx_status.frame_id, self.tx_status.encode(self.status_values())))
         if self.tick % self.est_every == 0 and self.observer_started:

@@ -41,7 +41,8 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
     rec = Recorder(capacity_ticks=max_ticks, max_ticks=max_ticks)
     core.truth_sink = rec.truth_sink
     stop = stop if stop is not None else StopFlag()
-    consumed = [config.frames.position.message, config.frames.setpoint.message, *config.frames.truth.messages]
+    truth = config.frames.truth.messages if config.frames.truth is not None else []
+    consumed = [config.frames.position.message, config.frames.setpoint.message, *truth]
     bus = open_bus(config, consumed)
     f = config.frames
     skip = own_echo_ids(config, [f.command.message, f.status.message, f.estimate.message])
@@ -97,17 +98,21 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
                               round(float(est.pressures_pa[1]) / 1e3, 3), core.command[0], core.command[1],
                               core.setpoint))
     finally:
-        # safe output on the way out, whatever stopped us
+        # safe output on the way out, whatever stopped us; then close the bus and flush the
+        # logs even if announcing failed
         reason = "shutdown" if stop.signum is None else f"signal {stop.signum}"
         try:
             for fid, data in core.shutdown(reason):
                 m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
                 bus.send(m, timeout=0.05)
                 flog.frame(m)
-        except can.CanError as exc:
+        except Exception as exc:  # noqa: BLE001 - the bus and the logs must still be closed
             log.error("could not send the safe command on shutdown: %s", exc)
-        bus.shutdown()
-        flog.close()
+        finally:
+            try:
+                bus.shutdown()
+            finally:
+                flog.close()
     arrays = rec.arrays()
     names = gear_names(config)
     report = build_report(

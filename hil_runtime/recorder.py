@@ -156,17 +156,22 @@ def pressure_rmse_kpa(arrays: dict[str, np.ndarray]) -> dict[str, float | None]:
     out: dict[str, float | None] = {}
     if not tt.size or not t.size:
         return {"ch1": None, "ch2": None}
+    # only truth received inside the recorded tick window, paired with exactly its tick
     idx = np.clip(np.searchsorted(t, tt), 0, t.size - 1)
+    paired = (tt >= t[0]) & (tt <= t[-1]) & (np.abs(t[idx] - tt) < 1e-9)
+    idx = idx[paired]
     for ch, est_col, true_col in (("ch1", "est_p1_pa", "truth_p1_pa"), ("ch2", "est_p2_pa", "truth_p2_pa")):
-        err = arrays[est_col][idx] - arrays[true_col]
+        err = arrays[est_col][idx] - arrays[true_col][paired]
         err = err[np.isfinite(err)]
         out[ch] = round(float(np.sqrt(np.mean(err * err))) / 1e3, 3) if err.size else None
     return out
 
 
 def moves(arrays: dict[str, np.ndarray], target_of, name_of, tol_m: float = 0.5e-3,
-          final_window_s: float = 0.02) -> list[dict[str, Any]]:
-    """One entry per setpoint change while ACTIVE: settle time, overshoot, final error, switches."""
+          final_window_s: float = 0.02, safe_command: tuple[float, ...] | None = None) -> list[dict[str, Any]]:
+    """One entry per setpoint change while ACTIVE (and per re-activation): settle time,
+    overshoot, final error, valve switches. A move ends at the next move or when the daemon
+    leaves ACTIVE; ``safe_command`` is what the valves held before the first tick."""
     t = arrays["t_s"]
     sp = arrays["setpoint"]
     state = arrays["state"]
@@ -178,16 +183,23 @@ def moves(arrays: dict[str, np.ndarray], target_of, name_of, tol_m: float = 0.5e
     cmd = np.stack([arrays["cmd0"], np.nan_to_num(arrays["cmd1"])], axis=1)
     active = state == int(State.ACTIVE)
     starts: list[int] = []
+    ends: list[int] = []
     prev = math.nan
     for i in range(t.size):
         if not active[i] or not np.isfinite(sp[i]):
+            if not active[i]:
+                prev = math.nan  # re-activation with the same gear is a new move
             continue
         if sp[i] != prev:
             starts.append(i)
             prev = sp[i]
+    for k, i0 in enumerate(starts):
+        nxt = starts[k + 1] if k + 1 < len(starts) else t.size
+        inactive = np.nonzero(~active[i0:nxt])[0]
+        ends.append(i0 + int(inactive[0]) if inactive.size else nxt)
     result = []
     for k, i0 in enumerate(starts):
-        i1 = starts[k + 1] if k + 1 < len(starts) else t.size
+        i1 = ends[k]
         target = target_of(sp[i0])
         x0 = z[i0]
         if k == 0:
@@ -212,7 +224,8 @@ def moves(arrays: dict[str, np.ndarray], target_of, name_of, tol_m: float = 0.5e
         final_err = abs(float(np.nanmean(zs[tail])) - target) if zs.size else math.nan
         c = cmd[seg]
         switches = int(np.count_nonzero(np.any(np.diff(c, axis=0) != 0, axis=1))) if c.shape[0] > 1 else 0
-        if i0 > 0 and np.any(cmd[i0] != cmd[i0 - 1]):
+        before = cmd[i0 - 1] if i0 > 0 else (np.asarray(safe_command, dtype=float) if safe_command is not None else None)
+        if before is not None and np.any(cmd[i0] != before):
             switches += 1
         superseded = settle_i is None and k + 1 < len(starts)
         entry = {
@@ -247,7 +260,7 @@ def build_report(*, rig: str, scenario: str | None, duration_s: float, rate_hz: 
             "stage_us": {name: _stats(arrays[f"{name}_us"]) for name in ("rx", "observer", "controller", "tx")},
         },
         "observer": {"type": observer_type, "pressure_rmse_kpa": pressure_rmse_kpa(arrays)},
-        "moves": moves(arrays, target_of, name_of),
+        "moves": moves(arrays, target_of, name_of, safe_command=tuple(core.safe_command[:2])),
         "frames": core.summary(),
         "state_changes": [c.as_dict() for c in core.state_changes],
     }

@@ -70,13 +70,19 @@ def own_echo_ids(config: Any, sent: Iterable[str]) -> frozenset[int]:
     return frozenset(config.db.get_message_by_name(n).frame_id for n in sent)
 
 
+MAX_FRAMES_PER_TICK = 512  # a flood cannot stretch one tick without bound; the rest waits
+
+
 def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozenset[int] = frozenset(),
-          accept_ids: frozenset[int] | None = None) -> list:
-    """Every frame waiting on the bus now (non-blocking), as (id, data, is_extended)."""
+          accept_ids: frozenset[int] | None = None, max_frames: int = MAX_FRAMES_PER_TICK) -> list:
+    """The frames waiting on the bus now (non-blocking), as (id, data, is_extended).
+
+    At most ``max_frames`` are read per call; what is left stays queued for the next tick.
+    """
     out.clear()
     if msgs is not None:
         msgs.clear()
-    while True:
+    for _ in range(max_frames):
         try:
             msg = bus.recv(timeout=0)
         except can.CanError as exc:
@@ -92,6 +98,7 @@ def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozen
         out.append((fid, bytes(msg.data), msg.is_extended_id))
         if msgs is not None:
             msgs.append(msg)
+    return out
 
 
 class StopFlag:

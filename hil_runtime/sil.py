@@ -36,6 +36,10 @@ from .scenario import Scenario, Supervisor, setpoint_choices
 
 def build_plugins(config: Any, seed: int | None = None):
     """Instantiate observer, controller and plant from a loaded config."""
+    if config.plant is None:
+        from .errors import ConfigError
+
+        raise ConfigError(f"{config.path}: plant: required for SIL (the simulated actuator); add a plant: section")
     dt = 1.0 / config.loop.rate_hz
     observer = config.observer.cls(config.observer.params, dt)
     controller = config.controller.cls(config.controller.params, dt)

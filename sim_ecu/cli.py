@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.duration is not None and not args.duration > 0:
         ap.error(f"--duration must be > 0, got {args.duration}")
-    config = load_or_exit(args)
+    config = load_or_exit(args, need_plant=True)
     from .runner import run_ecu
 
     stop = StopFlag()

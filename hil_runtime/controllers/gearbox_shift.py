@@ -75,6 +75,9 @@ class GearboxShiftParams:
     def __post_init__(self) -> None:
         if not self.low_position_m < self.neutral_position_m < self.high_position_m:
             raise ValueError("low_position_m < neutral_position_m < high_position_m is required")
+        if self.release_window_m < self.hold_window_m:
+            raise ValueError(f"release_window_m ({self.release_window_m}) must be >= hold_window_m "
+                             f"({self.hold_window_m}): it is the hold's hysteresis")
 
 
 class GearboxShiftController(Controller):
@@ -95,9 +98,14 @@ class GearboxShiftController(Controller):
         self._gear = NEUTRAL
 
     def _reset(self, reference: float, estimate: Estimate) -> None:
-        self._mode = "hold"
+        # restart from the measured state: hold only if already at the target, else a move
+        # starts (drive, with braking) - never a plain hold pattern that slams into a stop
+        p = self.params
         self._stall_s = 0.0
         self._gear = self._gear_of(reference)
+        err = self._targets[self._gear] - estimate.position_m
+        near = abs(err) <= p.hold_window_m and abs(estimate.velocity_m_s) <= p.hold_speed_m_s
+        self._mode = "hold" if near else "drive"
         self._apply(self._hold_pattern(self._gear), self.command)
 
     @staticmethod

@@ -96,3 +96,21 @@ def test_sil_writes_report(capsys, tmp_path):
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["scenario"] == "gearbox_shifts"
     assert "report:" in capsys.readouterr().out
+
+
+def test_sil_and_sim_ecu_need_a_plant_section(capsys, tmp_path):
+    import yaml
+
+    raw = yaml.safe_load(Path(CONFIG).read_text())
+    del raw["plant"]
+    raw["dbc"] = str(REPO / "dbc" / "gearbox.dbc")
+    cfg = tmp_path / "noplant.yaml"
+    cfg.write_text(yaml.safe_dump(raw))
+    code, err = run(["sil", str(cfg), "--scenario", SCENARIO, "--out", str(tmp_path)], capsys)
+    assert code == 2 and "noplant.yaml: plant: required by this command" in err
+    from sim_ecu.cli import main as ecu_main
+
+    with pytest.raises(SystemExit) as ei:
+        ecu_main([str(cfg)])
+    assert ei.value.code == 2
+    assert "plant: required by this command" in capsys.readouterr().err

@@ -122,6 +122,15 @@ def test_defaults_and_optional_sections(tmp_path, good_raw):
     assert cfg.frames.command.period_s == pytest.approx(1.0 / cfg.loop.rate_hz)
 
 
+def test_setpoint_enable_signal_is_required(tmp_path, good_raw):
+    # without an enable signal the daemon could never be re-armed after SAFE
+    raw = copy.deepcopy(good_raw)
+    del raw["frames"]["setpoint"]["enable_signal"]
+    with pytest.raises(ConfigError) as ei:
+        load_config(write(tmp_path, raw))
+    assert "frames.setpoint.enable_signal: required key is missing" in str(ei.value)
+
+
 def test_daemon_frame_roles_are_required(tmp_path, good_raw):
     raw = copy.deepcopy(good_raw)
     for role in ("setpoint", "status", "estimate"):

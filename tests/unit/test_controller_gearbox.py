@@ -181,3 +181,21 @@ def test_params_validation_names_the_key():
         build(GearboxShiftParams, {"brake_decel": 3.0}, "controller.params")
     with pytest.raises(ConfigError, match="low_position_m < neutral_position_m < high_position_m"):
         build(GearboxShiftParams, {"neutral_position_m": 0.02}, "controller.params")
+
+
+def test_activation_far_from_the_target_starts_a_move_not_a_hold():
+    """Enabled with a High request while in Neutral: drive, so the braking logic runs."""
+    c = ctrl()
+    e = est(0.0)
+    c.reset(HIGH, e)
+    assert c.mode == "drive"
+    c.step(HIGH, e, 0.001)
+    assert c.mode == "drive"
+    c2 = ctrl()
+    c2.reset(HIGH, est(12.0, p1=P_SUP, p2=P_ATM))  # already there: hold
+    assert c2.mode == "hold"
+
+
+def test_release_window_below_hold_window_is_rejected():
+    with pytest.raises(ConfigError, match=r"release_window_m .* must be >= hold_window_m"):
+        build(GearboxShiftParams, {"release_window_m": 1e-4, "hold_window_m": 4e-4}, "controller.params")

@@ -155,8 +155,7 @@ def test_bad_position_frames_are_rejected_counted_and_never_used(cfg, reason, ma
     assert core.counters.total == 1
     assert core.position_m == before  # the bad frame's value was not used
     assert core.z is None
-    st = decode(cfg.db, core.step(t + DT, [bench.position(0.001)]) + out, "RuntimeStatus")
-    # the counter shows up in the next status frame
+    # the counter shows up in the next status frames
     _, t2 = run(core, bench, 10, t0=t + 2 * DT, x=0.001)
     outs, _ = run(core, bench, 10, t0=t2, x=0.001)
     st = decode(cfg.db, [f for o in outs for f in o], "RuntimeStatus")[-1]
@@ -242,3 +241,93 @@ def test_shutdown_announces_safe_with_command_and_status_whatever_the_tick(cfg):
     assert len(cmd) == 1 and (cmd[0]["Solenoid1"], cmd[0]["Solenoid2"]) == (0, 0)
     assert len(st) == 1 and st[0]["State"] == int(State.SAFE)
     assert core.state_changes[-1].reason == "signal 15"
+
+
+def test_any_controller_exception_goes_safe_never_escapes(cfg):
+    class IndexErrorController(Controller):
+        Params = GearboxShiftParams
+        outputs = ("Solenoid1", "Solenoid2")
+        output_min = (0.0, 0.0)
+        output_max = (1.0, 1.0)
+
+        def target_position(self, ref):
+            return 0.0
+
+        def _step(self, reference, estimate, dt_s, out):
+            raise IndexError("bug in a plugin")
+
+    core, bench = make_core(cfg, IndexErrorController(GearboxShiftParams(), DT)), Bench(cfg)
+    outs, _ = run(core, bench, 10)  # must not raise
+    assert core.state is State.SAFE
+    assert "IndexError: bug in a plugin" in core.state_changes[-1].reason
+    cmd = decode(cfg.db, outs[-1], "ValveCommand")[0]
+    assert (cmd["Solenoid1"], cmd["Solenoid2"]) == (0, 0)
+
+
+def test_observer_exception_goes_to_fault_and_recovers_after_re_enable(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 30)
+    assert core.state is State.ACTIVE
+    real_step = core.observer.step
+
+    def boom(u, z, dt):
+        raise KeyError("observer bug")
+
+    core.observer.step = boom
+    _, t = run(core, bench, 3, t0=t)
+    assert core.state is State.FAULT
+    assert "KeyError" in core.state_changes[-1].reason
+    core.observer.step = real_step
+    _, t = run(core, bench, 30, t0=t)  # fresh inputs, enable still 1: stays parked
+    assert core.state is State.FAULT
+    _, t = run(core, bench, 30, t0=t, enable=False)
+    _, t = run(core, bench, 30, t0=t, enable=True)
+    assert core.state is State.ACTIVE
+    assert core.observer_started
+
+
+def test_stale_position_while_ready_goes_safe_and_needs_re_enable(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 30, enable=False)
+    assert core.state is State.READY
+    # positions stop; the only setpoint in this window (Enable=0) comes before SAFE
+    _, t = run(core, bench, 15, t0=t, position=False, enable=False)
+    assert core.state is State.SAFE
+    assert core.state_changes[-1].reason == "position stale"
+    assert not core.observer_started  # the estimate restarts from the next sample
+    # positions back and Enable=1 at once: no activation without a seen 0 first
+    _, t = run(core, bench, 30, t0=t, enable=True)
+    assert core.state is State.SAFE
+
+
+def test_sensor_fault_frames_are_not_used_and_lead_to_safe(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 30, x=0.001)
+    assert core.state is State.ACTIVE
+    for k in range(15):
+        frame = (bench.pos.frame_id, bench.pos.encode({"Position": 0.005, "SensorStatus": 1}), False)
+        core.step(t + k * DT, [frame] + ([bench.setpoint(1)] if k % 20 == 0 else []))
+    assert core.position_m == pytest.approx(0.001)  # the faulty reading never used
+    assert core.state is State.SAFE and core.state_changes[-1].reason == "sensor fault"
+
+
+@pytest.mark.parametrize("reason,make", [
+    ("crc", lambda b: (b.sp.frame_id, b.sp.encode({"Gear": 0, "Enable": 1}, corrupt_crc=True), False)),
+    ("length", lambda b: (b.sp.frame_id, b.sp.encode({"Gear": 0, "Enable": 1}) + b"\x00", False)),
+    ("range", lambda b: (b.sp.frame_id, _raw_gear(b, 3), False)),
+])
+def test_bad_setpoint_frames_are_rejected_and_the_old_request_kept(cfg, reason, make):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 30, gear=2)
+    core.step(t, [make(bench), bench.position(0.0)])
+    assert getattr(core.counters, reason) == 1
+    assert core.setpoint == 2.0  # still High
+
+
+def _raw_gear(bench, raw):
+    from hil_runtime.codec import profile2_crc
+
+    data = bytearray(bench.sp.encode({"Gear": 1, "Enable": 1}))
+    data[1] = (data[1] & 0xCF) | (raw << 4)  # Gear at bits 12-13
+    data[0] = profile2_crc(bytes(data), bench.sp.data_id)
+    return bytes(data)

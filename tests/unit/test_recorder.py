@@ -79,15 +79,51 @@ def test_moves_only_count_while_active():
 
 def test_pressure_rmse_pairs_truth_with_the_receiving_tick():
     a = arrays(100)
-    a["est_p1_pa"][:] = 5e5
+    # a ramping estimate: pairing a truth sample with any other tick would show an error
+    a["est_p1_pa"][:] = 5e5 + 1e3 * np.arange(100)
     a["est_p2_pa"][:] = 2e5
     tt = a["t_s"][::10]
     a["truth_t_s"] = tt
-    a["truth_p1_pa"] = np.full(tt.size, 5e5 + 10e3)  # 10 kPa error
+    a["truth_p1_pa"] = a["est_p1_pa"][::10] + 10e3  # exactly 10 kPa error at the paired tick
     a["truth_p2_pa"] = 2e5 + np.where(np.arange(tt.size) % 2, 3e3, -3e3)  # +-3 kPa
     r = pressure_rmse_kpa(a)
     assert r["ch1"] == pytest.approx(10.0)
     assert r["ch2"] == pytest.approx(3.0)
+
+
+def test_pressure_rmse_ignores_truth_outside_the_recorded_window():
+    """After the daemon's ring buffer dropped old ticks, older truth must not pair with tick 0."""
+    a = arrays(100)
+    a["t_s"] = a["t_s"] + 5.0  # ticks 5.000 .. 5.099 s kept
+    a["est_p1_pa"][:] = 5e5 + 1e3 * np.arange(100)
+    a["est_p2_pa"][:] = 2e5
+    tt = np.concatenate([np.arange(0.0, 5.0, 0.01), a["t_s"][::10]])
+    a["truth_t_s"] = tt
+    a["truth_p1_pa"] = np.concatenate([np.full(500, 9e5), a["est_p1_pa"][::10]])
+    a["truth_p2_pa"] = np.full(tt.size, 2e5)
+    r = pressure_rmse_kpa(a)
+    assert r == {"ch1": 0.0, "ch2": 0.0}
+
+
+def test_reactivation_starts_a_new_move_and_a_move_ends_when_active_ends():
+    a = arrays()
+    a["setpoint"][:] = 2
+    a["z_m"][:] = 0.012
+    a["state"][150:200] = int(State.SAFE)
+    a["z_m"][150:200] = 0.005  # pushed away while SAFE: not part of any move
+    m = metrics(a)
+    assert len(m) == 2
+    assert m[0]["final_error_mm"] == pytest.approx(0.0)  # ended at tick 150, before SAFE
+    assert m[1]["t_start_s"] == pytest.approx(0.2)
+
+
+def test_activation_switch_is_counted_against_the_safe_command():
+    a = arrays()
+    a["setpoint"][:] = 2
+    a["cmd0"][:] = 1
+    a["cmd1"][:] = 0
+    m = moves(a, lambda v: TARGETS[int(v)], lambda v: NAMES[int(v)], safe_command=(0.0, 0.0))
+    assert m[0]["valve_switches"] == 1
 
 
 def test_pressure_rmse_without_truth_is_null():
