@@ -197,8 +197,10 @@ def test_truth_frames_go_to_the_sink_not_to_control(cfg):
     assert core.counters.total == 0
 
 
-def test_controller_fault_goes_safe(cfg):
-    class NaNController(Controller):
+def broken_controller(step):
+    """A gearbox-shaped controller whose _step does ``step(out)``."""
+
+    class Broken(Controller):
         Params = GearboxShiftParams
         outputs = ("Solenoid1", "Solenoid2")
         output_min = (0.0, 0.0)
@@ -208,9 +210,16 @@ def test_controller_fault_goes_safe(cfg):
             return 0.0
 
         def _step(self, reference, estimate, dt_s, out):
-            out[:] = math.nan
+            step(out)
 
-    core, bench = make_core(cfg, NaNController(GearboxShiftParams(), DT)), Bench(cfg)
+    return Broken(GearboxShiftParams(), DT)
+
+
+def test_controller_fault_goes_safe(cfg):
+    def nan(out):
+        out[:] = math.nan
+
+    core, bench = make_core(cfg, broken_controller(nan)), Bench(cfg)
     outs, _ = run(core, bench, 10)
     assert core.state is State.SAFE
     assert core.state_changes[-1].reason.startswith("controller fault")
@@ -244,19 +253,10 @@ def test_shutdown_announces_safe_with_command_and_status_whatever_the_tick(cfg):
 
 
 def test_any_controller_exception_goes_safe_never_escapes(cfg):
-    class IndexErrorController(Controller):
-        Params = GearboxShiftParams
-        outputs = ("Solenoid1", "Solenoid2")
-        output_min = (0.0, 0.0)
-        output_max = (1.0, 1.0)
+    def bug(out):
+        raise IndexError("bug in a plugin")
 
-        def target_position(self, ref):
-            return 0.0
-
-        def _step(self, reference, estimate, dt_s, out):
-            raise IndexError("bug in a plugin")
-
-    core, bench = make_core(cfg, IndexErrorController(GearboxShiftParams(), DT)), Bench(cfg)
+    core, bench = make_core(cfg, broken_controller(bug)), Bench(cfg)
     outs, _ = run(core, bench, 10)  # must not raise
     assert core.state is State.SAFE
     assert "IndexError: bug in a plugin" in core.state_changes[-1].reason
