@@ -131,11 +131,6 @@ class Recorder:
         return out
 
 
-def _pct(values: np.ndarray, q: float) -> float:
-    v = values[np.isfinite(values)]
-    return float(np.percentile(v, q)) if v.size else math.nan
-
-
 def _stats(values: np.ndarray) -> dict[str, float | None]:
     v = values[np.isfinite(values)]
     if not v.size:

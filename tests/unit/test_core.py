@@ -2,7 +2,6 @@
 
 import math
 
-import cantools
 import numpy as np
 import pytest
 
@@ -150,7 +149,7 @@ def test_bad_position_frames_are_rejected_counted_and_never_used(cfg, reason, ma
     core, bench = make_core(cfg), Bench(cfg)
     _, t = run(core, bench, 20, x=0.001)
     before = core.position_m
-    out = core.step(t, [make(bench)])
+    core.step(t, [make(bench)])
     assert getattr(core.counters, reason) == 1
     assert core.counters.total == 1
     assert core.position_m == before  # the bad frame's value was not used
