@@ -27,7 +27,11 @@ loop:
 
 frames:
   # Control inputs: E2E profile 2 (CRC + alive counter), checked before use.
-  position: {message: ActuatorPosition, signal: Position, timeout_periods: 10}   # 1 ms (DBC); stale after 10 ms -> SAFE
+  position: {message: ActuatorPosition, signal: Position, timeout_periods: 10,   # 1 ms (DBC); stale after 10 ms -> SAFE
+             supply_signal: SupplyPressure,  # measured supply (abs) in the same frame: the observer's model runs at it
+             supply_min_kpa: 650.0,          # kPa abs (5.5 bar gauge): below it a shift cannot be trusted (truck AMTs
+                                             #   typically need >= 6 bar gauge; no figure in seed 000) -> SAFE "supply low"
+             supply_low_periods: 5}          # 5 frames (5 ms) in a row, so one corrupt-but-valid reading does not trip
   command:  {message: ValveCommand}                                              # 1 ms (DBC): one command per control tick
   setpoint: {message: GearRequest, signal: Gear, enable_signal: Enable, timeout_periods: 10}  # 20 ms (DBC); stale after 200 ms
   # Monitoring (runtime -> bench) at 100 Hz: enough to watch a ~100 ms shift, cheap on the bus.
@@ -123,13 +127,20 @@ observer:
     p0_mass_corr: 0.9      # 1, p/m error correlation at reset (temperature ~ ambient)
     x0_std: 1.0e-4         # m, initial position std (reset uses the measured position)
     v0_std: 0.05           # m/s, initial velocity std (reset from rest)
-    # --- supply pressure as a 7th EKF state (random walk): OFF. Tried for issue 4 (p_sup +-10 % rows): the
-    #     state absorbs the fill-rate errors of C_in/C_ex (a fill rate ~ C_in p_sup), and the shipped model's
-    #     N->L / N->H cells went from 7-8 kPa to 180-190 kPa (docs/observer-study.md); a measured supply
-    #     pressure as an observer input is the fix
-    psup_std: 0.0          # Pa, initial std of the supply estimate; > 0 enables the state
-    sigma_psup: 0.0        # Pa/s^0.5, its random-walk std
-    psup_bound_rel: 0.3    # 1, the estimate is kept within p_sup (1 +- 0.3)
+    # --- release from a stop / the detent (EKFs): while the piston is held, a filling or venting
+    #     chamber is unobservable and the model's vent/fill error grows unseen; at the release the
+    #     switched chamber's pressure std is raised to release_p_std. Issue 4: takes the last failing
+    #     +-10 % cell (C_ex -10 %, N->H ch2) from 24.8 to 16.6 kPa; 1e5 left it at 20.6, 2e5 passes too but
+    #     closed-loop SIL is 18.0 / 19.4 vs 17.4 / 18.3 kPa at 3e5 (docs/observer-study.md)
+    release_p_std: 3.0e+5      # Pa, pressure std floor of a switched chamber at the release
+    release_window_s: 0.05     # s, "switched": its valve command changed within 50 ms (~ a fill / vent time)
+    release_sigmas: 5.0        # 1, released when a sample is 5 measurement sigmas (sqrt R: 0.1 mm here) from the hold point
+    release_hold_samples: 10   # samples near a hold point before the piston counts as held there
+    # --- measured supply pressure (frames.position.supply_signal): the model runs at it. A p_sup filter
+    #     state was tried for issue 4 and removed: it absorbed the C_in/C_ex fill-rate errors (N->L / N->H
+    #     went from 7-8 to 180-190 kPa, docs/observer-study.md)
+    supply_tau_s: 0.02     # s, low-pass on the readings: 1 kPa sensor noise -> ~0.2 kPa; a supply drop takes >= 100 ms
+    supply_update_pa: 2.0e+3  # Pa, the model's p_sup follows the filtered reading when 2 kPa (0.2 %) apart
 
 # Shift controller (hil_runtime.controllers.gearbox_shift): on/off valve logic that uses
 # the EKF's pressure and velocity estimates (seed 000's stated future work). Its force
@@ -209,6 +220,8 @@ plant:
     sensor_delay_s: 0.5e-3     # s; sensor + ADC + ECU sampling delay
     sensor_resolution_m: 1.0e-5  # m; quantisation 0.01 mm (0 = off)
     sensor_noise_m: 2.0e-5     # m; Gaussian noise sigma 0.02 mm from the plant's rng (0 = off)
+    supply_sensor_noise_pa: 1.0e+3       # Pa; supply pressure sensor noise sigma (0-16 bar piezo transducer, 0.25 % FS)
+    supply_sensor_resolution_pa: 5.0e+2  # Pa; its quantisation (12-bit over 0-2 MPa)
     # --- numerics
     integration_step_s: 5.0e-5 # s; fixed internal step: symplectic Euler (mechanics) + explicit Euler
                                #   (chamber mass/energy); ~0.02-0.05 mm / 0.02 bar from a 5 us reference

@@ -79,6 +79,11 @@ class PositionFrame(_Frame):
     signal: str = param(doc="position signal in that message")
     timeout_periods: int = param(10, min=1, max=1000, doc=_TIMEOUT_DOC)
     period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
+    supply_signal: str | None = param(None, doc="measured supply pressure (absolute) in that message: the observer "
+                                                "runs its model at it; unset: the model's fixed p_sup")
+    supply_min_kpa: float | None = param(None, unit="kPa", min=0.0, doc="SAFE ('supply low') while the measured "
+                                         "supply stays below this (absolute) for supply_low_periods frames; unset: no check")
+    supply_low_periods: int = param(5, min=1, max=1000, doc="consecutive position frames below supply_min_kpa before SAFE")
 
 
 @dataclasses.dataclass
@@ -471,7 +476,7 @@ def _check_frames(p: _Problems, frames: FramesConfig, db: Any) -> Any:
         if msg is None:
             continue
         sigs = [s.name for s in msg.signals]
-        for key in ("signal", "enable_signal"):
+        for key in ("signal", "enable_signal", "supply_signal"):
             sig = getattr(f, key, None)
             if sig is not None and sig not in sigs:
                 p.add(f"{where}.{key}", f"signal {sig!r} is not in message {msg.name}; its signals: {', '.join(sigs)}")
@@ -487,6 +492,8 @@ def _check_frames(p: _Problems, frames: FramesConfig, db: Any) -> Any:
             f.period_s = ps
         if role == "command":
             command_msg = msg
+        if role == "position" and getattr(f, "supply_min_kpa", None) is not None and f.supply_signal is None:
+            p.add(f"{where}.supply_min_kpa", "needs supply_signal (the measured supply pressure to check)")
 
     if frames.truth is not None:
         control = {f.message for r, f in frames.roles().items() if r in ("position", "setpoint")}

@@ -15,6 +15,11 @@ States (reported in the status frame):
   safe output. Leaving SAFE needs fresh inputs *and* a re-enable: the setpoint's
   enable bit seen at 0 after entering SAFE, then at 1 (DESIGN §8).
 * FAULT: the observer failed (non-finite estimate); safe output until reset.
+
+With ``frames.position.supply_signal`` the measured supply pressure goes to the
+observer (``set_supply_pa``) with every valid position frame; with
+``supply_min_kpa``, ``supply_low_periods`` frames in a row below it send READY or
+ACTIVE to SAFE ("supply low"), and leaving SAFE waits for the supply as well.
 """
 
 from __future__ import annotations
@@ -82,6 +87,10 @@ class RuntimeCore:
                                max_delta_counter=frames.max_delta_counter)
         self.counters: RejectCounters = self.router.counters
         self.pos_timeout_s = frames.position.timeout_periods * frames.position.period_s
+        self.supply_signal = frames.position.supply_signal
+        kpa = frames.position.supply_min_kpa
+        self.supply_min_pa = -math.inf if kpa is None else kpa * 1e3
+        self.supply_low_periods = frames.position.supply_low_periods
         self.sp_timeout_s = frames.setpoint.timeout_periods * frames.setpoint.period_s
 
         self.tx_cmd = TxFrame(db, frames.command.message)
@@ -121,6 +130,8 @@ class RuntimeCore:
         self.command[:] = self.safe_command
         self.pos_fresh = False
         self.sp_fresh = False
+        self.supply_pa = math.nan  # last measured supply pressure (NaN: none configured / none yet)
+        self.supply_low_count = 0  # consecutive position frames with the supply below supply_min
 
     def _goto(self, new: State, reason: str) -> None:
         if new is self.state:
@@ -154,6 +165,10 @@ class RuntimeCore:
                 self.z = values[self.pos_signal]
                 self.position_m = self.z
                 self.pos_last_s = t_s
+                if self.supply_signal is not None:
+                    ps = values[self.supply_signal]
+                    self.supply_pa = ps
+                    self.supply_low_count = self.supply_low_count + 1 if ps < self.supply_min_pa else 0
             elif name == self.sp_msg:
                 self.setpoint = values[self.sp_signal]
                 self.enable = values[self.en_signal] >= 0.5
@@ -167,6 +182,8 @@ class RuntimeCore:
             if self.z is None:
                 return
         try:
+            if self.z is not None and self.supply_signal is not None:
+                self.observer.set_supply_pa(self.supply_pa)  # before a reset: it starts at this supply
             if not self.observer_started:
                 self.observer.reset(self.z)
                 self.observer_started = True
@@ -195,6 +212,7 @@ class RuntimeCore:
         if self.sp_fresh and not sp_fresh:
             self.stale_events += 1
         self.pos_fresh, self.sp_fresh = pos_fresh, sp_fresh
+        supply_low = self.supply_low_count >= self.supply_low_periods
         s = self.state
         if s is State.INIT:
             if self.observer_started:
@@ -202,18 +220,22 @@ class RuntimeCore:
         elif s is State.READY:
             if not pos_fresh:
                 self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
+            elif supply_low:
+                self._goto(State.SAFE, "supply low")
         elif s is State.ACTIVE:
             if not pos_fresh:
                 self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
+            elif supply_low:
+                self._goto(State.SAFE, "supply low")
             elif not sp_fresh:
                 self._goto(State.SAFE, "setpoint stale")
             elif not self.enable:
                 self._goto(State.READY, "disabled by setpoint")
         elif s in (State.SAFE, State.FAULT):
-            if self.observer_started and pos_fresh and sp_fresh and not self.rearm_needed:
+            if self.observer_started and pos_fresh and sp_fresh and not self.rearm_needed and not supply_low:
                 self._goto(State.READY, "inputs fresh, re-armed")
         if self.state is State.READY and pos_fresh and sp_fresh and self.enable and not self.rearm_needed \
-                and self.observer_started:
+                and self.observer_started and not supply_low:
             try:
                 self.controller.reset(self.setpoint, self.observer.estimate)
             except Exception as exc:  # noqa: BLE001 - see observe()

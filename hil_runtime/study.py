@@ -109,6 +109,7 @@ class Recording:
     z: np.ndarray  # the samples (m)
     sensor_period_s: float
     start_position_m: float
+    supply: np.ndarray | None = None  # the supply pressure sensor at each sample (Pa), if the plant has one
 
     @property
     def n_ticks(self) -> int:
@@ -150,6 +151,8 @@ def simulate_case(config: Any, case: str, *, seed: int, sensor_period_s: float =
     v_true = np.empty(n_h + 1)
     samp_t: list[int] = []
     samp_z: list[float] = []
+    samp_ps: list[float] = []
+    has_supply = hasattr(plant, "measure_supply")
     tr = plant.truth
 
     def rec(i: int) -> None:
@@ -161,6 +164,8 @@ def simulate_case(config: Any, case: str, *, seed: int, sensor_period_s: float =
         if t_ns % ts_ns == 0:
             samp_t.append(t_ns)
             samp_z.append(plant.measure())
+            if has_supply:
+                samp_ps.append(plant.measure_supply())
 
     rec(0)
     i = 0
@@ -173,7 +178,8 @@ def simulate_case(config: Any, case: str, *, seed: int, sensor_period_s: float =
     return Recording(case=case, seed=seed, h_s=h, tick_s=tick, t_switch_s=sw_tick * tick, t_end_s=n_ticks * tick,
                      cmd=cmd, p_true=p_true, x_true=x_true, v_true=v_true,
                      sample_ns=np.array(samp_t, dtype=np.int64), z=np.array(samp_z),
-                     sensor_period_s=sensor_period_s, start_position_m=x0)
+                     sensor_period_s=sensor_period_s, start_position_m=x0,
+                     supply=np.array(samp_ps) if has_supply else None)
 
 
 # --------------------------------------------------------------------------- observers
@@ -206,8 +212,14 @@ class Trace:
 
 
 def run_observer(rec: Recording, cls: type, params: Any, dt_s: float, *, name: str = "",
-                 eval_s: float | None = None) -> Trace:
-    """Replay ``rec`` through a fresh observer stepping at ``dt_s`` (module doc, step 2)."""
+                 eval_s: float | None = None, supply: bool = False) -> Trace:
+    """Replay ``rec`` through a fresh observer stepping at ``dt_s`` (module doc, step 2).
+
+    ``supply``: hand the recorded supply-pressure reading to ``set_supply_pa`` with each
+    position sample (as the daemon core does with ``frames.position.supply_signal``).
+    """
+    if supply and rec.supply is None:
+        raise ValueError("the recording has no supply-pressure readings (the plant has no supply sensor)")
     eval_s = rec.tick_s if eval_s is None else eval_s
     dt_ns, tick_ns, ev_ns = _ns(dt_s), _ns(rec.tick_s), _ns(eval_s)
     if dt_ns <= 0 or ev_ns % dt_ns or tick_ns % dt_ns:
@@ -220,6 +232,9 @@ def run_observer(rec: Recording, cls: type, params: Any, dt_s: float, *, name: s
     obs = cls(params, dt_s)
     samples = rec.sample_ns
     zs = rec.z
+    ps = rec.supply if supply else None
+    if ps is not None:
+        obs.set_supply_pa(float(ps[0]))
     obs.reset(float(zs[0]))
     est = obs.estimate
     p_est = np.empty((n_eval + 1, 2))
@@ -239,6 +254,8 @@ def run_observer(rec: Recording, cls: type, params: Any, dt_s: float, *, name: s
         z = None
         while nxt < n_samp and samples[nxt] <= t_end:
             z = float(zs[nxt])  # the newest sample that arrived during the step
+            if ps is not None:
+                obs.set_supply_pa(float(ps[nxt]))
             nxt += 1
         step(cmd_rows[j // per_tick], z, dt_s)
         if (j + 1) % per_eval == 0:
@@ -338,8 +355,13 @@ def _check_names(what: str, names: Sequence[str], valid: Iterable[str]) -> None:
 def observer_study(config: Any, *, observers: Sequence[str] = DEFAULT_OBSERVERS,
                    cases: Sequence[str] = tuple(CASES), sample_times_s: Sequence[float] = SAMPLE_TIMES_S,
                    seed: int | None = None, t_pre_s: float = 0.25, t_case_s: float = 0.35,
-                   sensor_period_s: float = 1e-3, progress: bool = True, keep_traces: bool = True) -> StudyResult:
-    """Table 1: every observer x case x sample time on the same recordings."""
+                   sensor_period_s: float = 1e-3, progress: bool = True, keep_traces: bool = True,
+                   supply: bool | None = None) -> StudyResult:
+    """Table 1: every observer x case x sample time on the same recordings.
+
+    ``supply``: observers get the measured supply pressure (default: the config's
+    ``frames.position.supply_signal``)."""
+    supply = supply_measured(config) if supply is None else bool(supply)
     _check_names("observer", observers, registry.valid_names("observer"))
     _check_names("case", cases, CASES)
     seed = int(config.ecu.seed if seed is None else seed)
@@ -359,7 +381,7 @@ def observer_study(config: Any, *, observers: Sequence[str] = DEFAULT_OBSERVERS,
             for o in observers:
                 cls, params = built[o]
                 for dt in sample_times_s:
-                    tr = run_observer(rec, cls, params, dt, name=o)
+                    tr = run_observer(rec, cls, params, dt, name=o, supply=supply)
                     rmse[o][case][dt_label(dt)] = pressure_rmse_kpa(rec, tr)
                     wall[f"{o} {case} {dt_label(dt)}"] = round(tr.wall_s, 3)
                     if keep_traces:
@@ -369,7 +391,7 @@ def observer_study(config: Any, *, observers: Sequence[str] = DEFAULT_OBSERVERS,
         bar.close()
     res.meta = {
         "unit": "kPa", "seed": seed, "t_pre_s": t_pre_s, "t_case_s": t_case_s,
-        "sensor_period_s": sensor_period_s, "eval_step_s": 1.0 / config.loop.rate_hz,
+        "sensor_period_s": sensor_period_s, "eval_step_s": 1.0 / config.loop.rate_hz, "supply_measured": supply,
         "window": "from the switch to the target gear's hold pattern to the end of the case",
         "config": str(config.path), "wall_time_s": round(time.perf_counter() - t0, 2), "observer_wall_s": wall,
     }
@@ -497,23 +519,52 @@ def _nominal(config: Any, plant_key: str | None, nominal: float | None) -> float
     return float(getattr(config.plant.params, plant_key)) if plant_key else float(nominal)
 
 
-def robustness_variants(config: Any, levels: Sequence[float] = (0.1, 0.2)) -> list[dict[str, Any]]:
-    """The sweep's rows: ``{"name", "group", "level", "obs": {...}, "sensor": {...}, "period_s"}``."""
+def supply_measured(config: Any) -> bool:
+    """Whether the rig measures the supply pressure (``frames.position.supply_signal``)."""
+    return getattr(config.frames.position, "supply_signal", None) is not None
+
+
+def robustness_variants(config: Any, levels: Sequence[float] = (0.1, 0.2),
+                        supply: bool | None = None) -> list[dict[str, Any]]:
+    """The sweep's rows: ``{"name", "group", "level", "obs": {...}, "sensor": {...}, "plant": {...},
+    "period_s", "supply"}``.
+
+    With a measured supply (``supply``, default: the config's) the control model's p_sup is
+    replaced by the reading, so a p_sup error in the model means nothing; the p_sup rows
+    instead move the *true* supply (the plant's) off the nominal by ±e, which the observer
+    must follow through the sensor, and "all groups" / "mixed signs" move it with the others.
+    Rows ``p_sup ±e % (not measured)`` (group ``p_sup unmeasured``) show what the same error
+    costs without the sensor; they are outside the acceptance (another sensor set).
+    """
     pp = config.plant.params
+    supply = supply_measured(config) if supply is None else bool(supply)
     rows: list[dict[str, Any]] = [{"name": "shipped control model", "group": "baseline", "level": 0.0, "obs": {}}]
     exact = {}
     for grp in PARAM_GROUPS.values():
         for ok, pk, nom in grp:
             exact[ok] = _nominal(config, pk, nom)
     rows.append({"name": "these groups at the plant's values", "group": "baseline", "level": 0.0, "obs": exact})
+
+    def supply_row(name: str, group: str, e: float, obs: dict[str, float], ps_sign: float = 1.0) -> dict[str, Any]:
+        row = {"name": name, "group": group, "level": e, "obs": obs}
+        if supply and "p_sup" in obs:
+            obs.pop("p_sup")
+            row["plant"] = {"p_sup": pp.p_sup * (1.0 + ps_sign * e)}
+        return row
+
     for lev in levels:
         for sign in (+1, -1):
             e = sign * lev
             for gname, grp in PARAM_GROUPS.items():
                 obs = {ok: _nominal(config, pk, nom) * (1.0 + e) for ok, pk, nom in grp}
+                if gname == "p_sup" and supply:
+                    rows.append(supply_row(f"true supply {e * 100:+.0f} % (measured)", gname, e, dict(obs)))
+                    rows.append({"name": f"p_sup {e * 100:+.0f} % (not measured)", "group": "p_sup unmeasured",
+                                 "level": e, "obs": obs, "supply": False})
+                    continue
                 rows.append({"name": f"{gname} {e * 100:+.0f} %", "group": gname, "level": e, "obs": obs})
             obs = {ok: _nominal(config, pk, nom) * (1.0 + e) for grp in PARAM_GROUPS.values() for ok, pk, nom in grp}
-            rows.append({"name": f"all groups {e * 100:+.0f} %", "group": "all", "level": e, "obs": obs})
+            rows.append(supply_row(f"all groups {e * 100:+.0f} %", "all", e, obs))
         # mixed signs: the combination that hurts the fill most (less supply flow, more volume, more mass)
         e = lev
         obs = {}
@@ -521,8 +572,8 @@ def robustness_variants(config: Any, levels: Sequence[float] = (0.1, 0.2)) -> li
         for gname, grp in PARAM_GROUPS.items():
             for ok, pk, nom in grp:
                 obs[ok] = _nominal(config, pk, nom) * (1.0 + signs[gname] * e)
-        rows.append({"name": f"mixed signs ±{e * 100:.0f} % (C_in-, C_ex+, d_f+, mass+, V+, p_sup-)",
-                     "group": "mixed", "level": e, "obs": obs})
+        rows.append(supply_row(f"mixed signs ±{e * 100:.0f} % (C_in-, C_ex+, d_f+, mass+, V+, p_sup-)",
+                               "mixed", e, obs, ps_sign=-1.0))
     for noise in (0.0, 1e-5, 5e-5, 1e-4):
         if noise == pp.sensor_noise_m:
             continue
@@ -536,6 +587,8 @@ def robustness_variants(config: Any, levels: Sequence[float] = (0.1, 0.2)) -> li
     for per in (2e-3, 5e-3):
         rows.append({"name": f"position every {per * 1e3:g} ms", "group": "sample period", "level": per,
                      "obs": {}, "period_s": per})
+    for row in rows:
+        row.setdefault("supply", supply)
     return rows
 
 
@@ -556,22 +609,26 @@ def robustness_study(config: Any, *, observers: Sequence[str] = ("ekf",), cases:
     try:
         for row in rows:
             sensor = row.get("sensor") or {}
+            plant = {**(row.get("plant") or {}), **sensor}
             per = float(row.get("period_s", 1e-3))
+            use_supply = bool(row.get("supply", supply_measured(config)))
             r_out = {k: row[k] for k in ("name", "group", "level")}
             r_out["observer_params"] = row["obs"]
             r_out["sensor"] = sensor
+            r_out["plant"] = row.get("plant") or {}
+            r_out["supply_measured"] = use_supply
             r_out["period_s"] = per
             r_out["rmse_kpa"] = {}
             for o in observers:
                 cls, params = observer_params(o, base, row["obs"])
                 r_out["rmse_kpa"][o] = {}
                 for case in cases:
-                    key = (case, per, tuple(sorted(sensor.items())))
+                    key = (case, per, tuple(sorted(plant.items())))
                     rec = recs.get(key)
                     if rec is None:
                         rec = recs[key] = simulate_case(config, case, seed=seed, sensor_period_s=per,
-                                                        t_pre_s=t_pre_s, t_case_s=t_case_s, plant_changes=sensor)
-                    tr = run_observer(rec, cls, params, dt_s, name=o)
+                                                        t_pre_s=t_pre_s, t_case_s=t_case_s, plant_changes=plant)
+                    tr = run_observer(rec, cls, params, dt_s, name=o, supply=use_supply)
                     r_out["rmse_kpa"][o][case] = pressure_rmse_kpa(rec, tr)
                     bar.update(f"{row['name']}: {o} {case}")
             out_rows.append(r_out)
@@ -587,7 +644,7 @@ def acceptance(rob: dict[str, Any], observer: str = "ekf", level: float = 0.1, t
     worst = (-1.0, None, None, None)
     fails = []
     for row in rob["rows"]:
-        if row["group"] in ("sensor noise", "quantisation", "sample period"):
+        if row["group"] in ("sensor noise", "quantisation", "sample period", "p_sup unmeasured"):
             continue
         if not (row["group"] == "baseline" or abs(abs(row["level"]) - level) < 1e-9):
             continue
@@ -621,7 +678,7 @@ def robustness_markdown(rob: dict[str, Any], *, target_kpa: float = 20.0) -> str
             lines.append(f"| {row['name']} | " + " | ".join(cells) + " |")
         lines.append("")
         for lev in sorted({abs(r["level"]) for r in rob["rows"] if r["group"] not in
-                           ("sensor noise", "quantisation", "sample period", "baseline")}):
+                           ("sensor noise", "quantisation", "sample period", "baseline", "p_sup unmeasured")}):
             acc = acceptance(rob, o, lev, target_kpa)
             w = acc["worst"]
             lines.append(f"- ±{lev * 100:.0f} % sweep, default sensor: worst {w['rmse_kpa']:.2f} kPa "
@@ -640,7 +697,12 @@ def write_robustness(rob: dict[str, Any], out: str | Path, target_kpa: float = 2
     md = ["# Robustness sweep: RMS pressure deviation [kPa] over the case window", "",
           f"Open-loop cases, observer step {dt_label(rob['dt_s'])}, seed {rob['seed']}, config `{rob['config']}`. "
           "Parameter rows: that group of the control model set to the plant's value x (1 + e), the other "
-          "parameters as shipped (themselves 10-17 % off). Sensor rows: the plant's sensor changed and the "
+          "parameters as shipped (themselves 10-17 % off). "
+          + ("Supply measured (the position frame's SupplyPressure): the true-supply rows move the plant's "
+             "supply by e, which the observers follow through the sensor; 'all groups' and 'mixed signs' move it "
+             "too; the 'not measured' rows show a p_sup error without the sensor (outside the acceptance). "
+             if any(r.get("supply_measured") for r in rob["rows"]) else "")
+          + "Sensor rows: the plant's sensor changed and the "
           f"observer's R set to match. Bold: above {target_kpa:g} kPa.", "", robustness_markdown(rob, target_kpa=target_kpa)]
     (out / "robustness.md").write_text("\n".join(md))
     (out / "robustness.json").write_text(json.dumps(rob, indent=2) + "\n")
@@ -650,4 +712,4 @@ def write_robustness(rob: dict[str, Any], out: str | Path, target_kpa: float = 2
 __all__ = ["CASES", "HOLD_PATTERNS", "SAMPLE_TIMES_S", "Recording", "Trace", "StudyResult", "Progress",
            "simulate_case", "run_observer", "observer_params", "pressure_rmse_kpa", "observer_study",
            "table1_markdown", "write_observer_study", "robustness_variants", "robustness_study",
-           "robustness_markdown", "write_robustness", "acceptance", "dt_label"]
+           "robustness_markdown", "write_robustness", "acceptance", "dt_label", "supply_measured"]

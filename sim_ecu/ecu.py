@@ -59,6 +59,10 @@ class EcuCore:
         self.truth_every = max(1, round(frames.truth.period_s / self.period_s)) if truth_names else 1
         self.pos_every = max(1, round(frames.position.period_s / self.period_s))
         self._pos_values = {self.pos_signal: 0.0, "SensorStatus": 0.0}
+        pos_names = {s.name for s in db.get_message_by_name(frames.position.message).signals}
+        for name in plant.aux_outputs:  # further sensors the position frame carries (e.g. SupplyPressure)
+            if name in pos_names:
+                self._pos_values[name] = 0.0
         self._truth_values = [{s.name: 0.0 for s in db.get_message_by_name(f.name).signals
                                if s.name in TRUTH_SIGNALS} for f in self.tx_truth]
         self.reset()
@@ -94,6 +98,7 @@ class EcuCore:
         out = []
         if self.tick % self.pos_every == 0:
             self._pos_values[self.pos_signal] = self.plant.measure()
+            self.plant.measure_aux(self._pos_values)
             out.append((self.tx_pos.frame_id, self.tx_pos.encode(self._pos_values)))
         if self.tick % self.truth_every == 0:
             for txf, values in zip(self.tx_truth, self._truth_values):

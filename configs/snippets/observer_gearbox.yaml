@@ -70,10 +70,17 @@ observer:
     p0_mass_corr: 0.9      # 1, p/m error correlation at reset (temperature ~ ambient)
     x0_std: 1.0e-4         # m, initial position std (reset uses the measured position)
     v0_std: 0.05           # m/s, initial velocity std (reset from rest)
-    # --- supply pressure as a 7th EKF state (random walk): OFF. Tried for issue 4 (p_sup +-10 % rows): the
-    #     state absorbs the fill-rate errors of C_in/C_ex (a fill rate ~ C_in p_sup), and the shipped model's
-    #     N->L / N->H cells went from 7-8 kPa to 180-190 kPa (docs/observer-study.md); a measured supply
-    #     pressure as an observer input is the fix
-    psup_std: 0.0          # Pa, initial std of the supply estimate; > 0 enables the state
-    sigma_psup: 0.0        # Pa/s^0.5, its random-walk std
-    psup_bound_rel: 0.3    # 1, the estimate is kept within p_sup (1 +- 0.3)
+    # --- release from a stop / the detent (EKFs): while the piston is held, a filling or venting
+    #     chamber is unobservable and the model's vent/fill error grows unseen; at the release the
+    #     switched chamber's pressure std is raised to release_p_std. Issue 4: takes the last failing
+    #     +-10 % cell (C_ex -10 %, N->H ch2) from 24.8 to 16.6 kPa; 1e5 left it at 20.6, 2e5 passes too but
+    #     closed-loop SIL is 18.0 / 19.4 vs 17.4 / 18.3 kPa at 3e5 (docs/observer-study.md)
+    release_p_std: 3.0e+5      # Pa, pressure std floor of a switched chamber at the release
+    release_window_s: 0.05     # s, "switched": its valve command changed within 50 ms (~ a fill / vent time)
+    release_sigmas: 5.0        # 1, released when a sample is 5 measurement sigmas (sqrt R: 0.1 mm here) from the hold point
+    release_hold_samples: 10   # samples near a hold point before the piston counts as held there
+    # --- measured supply pressure (frames.position.supply_signal): the model runs at it. A p_sup filter
+    #     state was tried for issue 4 and removed: it absorbed the C_in/C_ex fill-rate errors (N->L / N->H
+    #     went from 7-8 to 180-190 kPa, docs/observer-study.md)
+    supply_tau_s: 0.02     # s, low-pass on the readings: 1 kPa sensor noise -> ~0.2 kPa; a supply drop takes >= 100 ms
+    supply_update_pa: 2.0e+3  # Pa, the model's p_sup follows the filtered reading when 2 kPa (0.2 %) apart

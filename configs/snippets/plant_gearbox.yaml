@@ -57,6 +57,8 @@ plant:
     sensor_delay_s: 0.5e-3     # s; sensor + ADC + ECU sampling delay
     sensor_resolution_m: 1.0e-5  # m; quantisation 0.01 mm (0 = off)
     sensor_noise_m: 2.0e-5     # m; Gaussian noise sigma 0.02 mm from the plant's rng (0 = off)
+    supply_sensor_noise_pa: 1.0e+3       # Pa; supply pressure sensor noise sigma (0-16 bar piezo transducer, 0.25 % FS)
+    supply_sensor_resolution_pa: 5.0e+2  # Pa; its quantisation (12-bit over 0-2 MPa)
     # --- numerics
     integration_step_s: 5.0e-5 # s; fixed internal step: symplectic Euler (mechanics) + explicit Euler
                                #   (chamber mass/energy); ~0.02-0.05 mm / 0.02 bar from a 5 us reference

@@ -22,7 +22,11 @@ loop:
 
 frames:
   # Control inputs: E2E profile 2 (CRC + alive counter), checked before use.
-  position: {message: ActuatorPosition, signal: Position, timeout_periods: 10}   # 1 ms (DBC); stale after 10 ms -> SAFE
+  position: {message: ActuatorPosition, signal: Position, timeout_periods: 10,   # 1 ms (DBC); stale after 10 ms -> SAFE
+             supply_signal: SupplyPressure,  # measured supply (abs) in the same frame: the observer's model runs at it
+             supply_min_kpa: 650.0,          # kPa abs (5.5 bar gauge): below it a shift cannot be trusted (truck AMTs
+                                             #   typically need >= 6 bar gauge; no figure in seed 000) -> SAFE "supply low"
+             supply_low_periods: 5}          # 5 frames (5 ms) in a row, so one corrupt-but-valid reading does not trip
   command:  {message: ValveCommand}                                              # 1 ms (DBC): one command per control tick
   setpoint: {message: GearRequest, signal: Gear, enable_signal: Enable, timeout_periods: 10}  # 20 ms (DBC); stale after 200 ms
   # Monitoring (runtime -> bench) at 100 Hz: enough to watch a ~100 ms shift, cheap on the bus.

@@ -13,6 +13,9 @@ Contract (checked for every registered observer by tests/unit/test_contracts.py)
   then, unless ``z is None`` (no fresh measurement this tick), updates with the
   measured position ``z`` (m).
 * ``estimate``: a preallocated :class:`Estimate`, updated in place by ``step``.
+* ``set_supply_pa(p)``: the measured supply pressure (Pa, absolute), given before
+  ``reset``/``step`` with each fresh position frame when the rig measures it
+  (``frames.position.supply_signal``); the default ignores it.
 """
 
 from __future__ import annotations
@@ -50,3 +53,6 @@ class Observer(ABC):
 
     @abstractmethod
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None: ...
+
+    def set_supply_pa(self, pressure_pa: float) -> None:
+        """A fresh supply-pressure measurement (Pa, absolute); ignored unless overridden."""

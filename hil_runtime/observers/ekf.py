@@ -33,11 +33,11 @@ uncertain when the motion reveals a force error (closed-loop SIL: ch1/ch2 RMSE 1
 -> 16.4/16.5 kPa). Both filters build the same Q at the start-of-step state.
 ``R = sigma_pos^2 + q_pos^2 / 12`` (sensor noise plus uniform quantization).
 
-Optional supply-pressure state (``psup_std > 0``; off in the shipped config): ``x = [p1, p2, m1,
-m2, x, v, p_sup]``, p_sup a random walk (``sigma_psup``) the model runs at
-(:func:`~.gearbox_model.supply_constants`), ``F`` from
-:func:`~.gearbox_model.supply_transition_jacobian`, the generic Joseph update; both filters the same
-maths (test). Off because it absorbs the control model's conductance errors (docs/observer-study.md).
+Measured supply pressure (``set_supply_pa``, when the rig's position frame carries it):
+both filters run the model at it (:class:`MeasuredSupply`: low-pass, applied on a change
+beyond ``supply_update_pa``). At every hold the chambers sit at the true supply, which the
+position alone cannot reveal; a p_sup filter state was tried and removed (it absorbed the
+conductance errors; docs/observer-study.md).
 """
 
 from __future__ import annotations
@@ -104,16 +104,29 @@ class GearboxObserverParams(GearboxModelParams):
         doc="initial correlation of pressure and mass errors (temperature near ambient at reset)")
     x0_std: float = param(1e-4, unit="m", min=0.0, max=0.1, doc="initial position std after reset")
     v0_std: float = param(0.05, unit="m/s", min=0.0, max=10.0, doc="initial velocity std after reset")
-    psup_std: float = param(
-        0.0, unit="Pa", min=0.0, max=1e6,
-        doc="initial std of the supply-pressure estimate; > 0 adds p_sup as a 7th EKF state (a random walk "
-            "starting at p_sup; the seed's six states stay the first six), 0: p_sup is the known constant")
-    sigma_psup: float = param(
-        0.0, unit="Pa/s^0.5", min=0.0, max=1e7,
-        doc="random-walk std of the supply-pressure state (Q = sigma_psup^2 dt; only with psup_std > 0)")
-    psup_bound_rel: float = param(
-        0.3, unit="1", min=0.0, min_exclusive=True, max=0.9,
-        doc="the supply-pressure estimate is kept within p_sup (1 +- psup_bound_rel) (only with psup_std > 0)")
+    release_p_std: float = param(
+        3e5, unit="Pa", min=0.0, max=2e6,
+        doc="EKFs: when the measured position leaves a stop or the detent, a chamber whose valve switched "
+            "within release_window_s gets at least this pressure std (0: off); while held its pressure was "
+            "unobservable, so the model's fill/vent error grew unseen (docs/observer-study.md)")
+    release_window_s: float = param(
+        0.05, unit="s", min=0.0, max=10.0,
+        doc="a valve command change this recent makes its chamber 'switched' at a release (~ a fill/vent time)")
+    release_sigmas: float = param(
+        5.0, unit="1", min=1.0, max=100.0,
+        doc="the position has left a hold point (a stop or the detent) when a sample is this many measurement "
+            "sigmas (sqrt R) from it: 5 sigmas, ~0.1 mm with the shipped sensor, so noise alone never releases")
+    release_hold_samples: int = param(
+        10, min=1, max=100000,
+        doc="samples within release_sigmas of a hold point before the piston counts as held there")
+    supply_tau_s: float = param(
+        0.02, unit="s", min=0.0, max=10.0,
+        doc="time constant of the low-pass on the measured supply pressure (in observer time); 20 ms takes "
+            "1 kPa sensor noise at 1 ms to ~0.2 kPa and follows a supply drop (>= 100 ms) closely")
+    supply_update_pa: float = param(
+        2e3, unit="Pa", min=0.0, max=1e5,
+        doc="the model's p_sup moves to the filtered measured supply when they differ by more than this; "
+            "2 kPa (0.2 % of supply) is far below the 20 kPa pressure target and above the filtered noise")
 
 
 def model_params(p: GearboxObserverParams) -> GearboxModelParams:
@@ -184,25 +197,120 @@ def initial_covariance(p: GearboxObserverParams, x: Sequence[float], out: np.nda
     return out
 
 
-def supply_state_enabled(p: GearboxObserverParams) -> bool:
-    """Whether the EKFs carry the supply pressure as a 7th state (``psup_std > 0``)."""
-    return float(p.psup_std) > 0.0
+class MeasuredSupply:
+    """Observer mixin: the measured supply pressure into the control model (``set_supply_pa``).
+
+    Readings pass a first-order low-pass (``supply_tau_s``, over the time the filter has
+    stepped since the previous reading; the first reading is taken as is) and move the model's ``params.p_sup`` only when the filtered value is more than
+    ``supply_update_pa`` away from the one in use, so sensor noise never rebuilds the
+    model's constants. Readings that are not finite or outside the model's p_sup range
+    (above ``1.05 p_atm`` and 1.2 bar, at most 30 bar) are ignored: the last good value stays.
+    ``_supply_changed()`` lets a filter refresh what it derived from ``params``.
+    """
+
+    params: GearboxObserverParams
+    dt_s: float
+
+    def _init_supply(self) -> None:
+        p = self.params
+        self._ps_tau = float(p.supply_tau_s)
+        self._ps_age_s = 0.0  # time stepped since the last reading (each step() adds its dt)
+        self._ps_tol = float(p.supply_update_pa)
+        self._ps_lo = max(1.05 * p.p_atm, 1.2e5)
+        self._ps_hi = 3e6
+        self._ps_filt = math.nan
+        self.supply_updates = 0  # model rebuilds at a new supply pressure
+
+    @property
+    def supply_pressure_pa(self) -> float:
+        """The supply pressure the model runs at (Pa)."""
+        return float(self.params.p_sup)
+
+    def set_supply_pa(self, pressure_pa: float) -> None:
+        ps = float(pressure_pa)
+        if not (self._ps_lo < ps < self._ps_hi):
+            return
+        f = self._ps_filt
+        if f != f or not self._ps_tau > 0.0:
+            f = ps
+        else:
+            f += (1.0 - math.exp(-self._ps_age_s / self._ps_tau)) * (ps - f)
+        self._ps_age_s = 0.0
+        self._ps_filt = f
+        if abs(f - self.params.p_sup) > self._ps_tol:
+            self.params = dataclasses.replace(self.params, p_sup=f)
+            self.supply_updates += 1
+            self._supply_changed()
+
+    def _supply_changed(self) -> None:
+        """Hook: ``params.p_sup`` changed."""
 
 
-def supply_bounds(p: GearboxObserverParams) -> tuple[float, float]:
-    """Bounds of the supply-pressure state: ``p_sup (1 -+ psup_bound_rel)``, at least 1.05 p_atm."""
-    lo = max(p.p_sup * (1.0 - p.psup_bound_rel), 1.05 * p.p_atm)
-    return lo, p.p_sup * (1.0 + p.psup_bound_rel)
+class HoldRelease:
+    """EKF mixin: mode handling at the release of the piston from a stop or the detent.
 
+    While the piston is held at ``x_low``, the detent (0) or ``x_high``, a filling or venting
+    chamber's pressure cannot be seen from position, and the control model's conductance /
+    timing error grows unseen while ``P`` only grows by ``Q`` (tuned for motion). When the
+    measured position leaves the hold point (``release_sigmas`` measurement sigmas, after
+    ``release_hold_samples`` samples near it), each chamber whose valve command changed within
+    ``release_window_s`` gets its pressure (and, with the same factor, its mass) row and column
+    of ``P`` scaled up to a pressure std of at least ``release_p_std``, keeping the
+    correlations; the motion that follows then corrects that chamber quickly. Both EKFs apply
+    it identically before the predict.
+    """
 
-def initial_covariance_supply(p: GearboxObserverParams, x: Sequence[float], out: np.ndarray | None = None) -> np.ndarray:
-    """P0 (7x7) of the supply-estimating EKF: :func:`initial_covariance` plus ``psup_std^2``."""
-    if out is None:
-        out = np.empty((7, 7))
-    out.fill(0.0)
-    out[:6, :6] = initial_covariance(p, x[:6])
-    out[6, 6] = p.psup_std ** 2
-    return out
+    params: GearboxObserverParams
+
+    def _init_release(self) -> None:
+        p = self.params
+        self._rel_std = float(p.release_p_std)
+        self._rel_win = float(p.release_window_s)
+        self._rel_delta = float(p.release_sigmas) * math.sqrt(measurement_variance(p))
+        self._rel_n = int(p.release_hold_samples)
+        self._rel_points = (float(p.x_low), 0.0, float(p.x_high))
+        self._rel_u = [math.nan, math.nan]
+        self._rel_age = [math.inf, math.inf]
+        self._rel_held = math.nan
+        self._rel_count = 0
+        self.releases = 0  # covariance inflations done
+
+    def _release_check(self, u: Sequence[float], z: float | None, dt_s: float, P: np.ndarray) -> None:
+        last = self._rel_u
+        age = self._rel_age
+        for i in (0, 1):
+            ui = float(u[i])
+            if ui != last[i]:  # (NaN at start: the first command counts as a change)
+                age[i] = 0.0
+                last[i] = ui
+            else:
+                age[i] += dt_s
+        if z is None or not self._rel_std > 0.0:
+            return
+        zf = float(z)
+        near = self._rel_points[0]
+        for h in self._rel_points[1:]:
+            if abs(zf - h) < abs(zf - near):
+                near = h
+        if abs(zf - near) < self._rel_delta:
+            if near == self._rel_held:
+                self._rel_count += 1
+            else:
+                self._rel_held = near
+                self._rel_count = 1
+            return
+        if self._rel_count >= self._rel_n:  # released from a hold point
+            for i in (0, 1):
+                if age[i] < self._rel_win:
+                    s0 = math.sqrt(P[i, i]) if P[i, i] > 0.0 else 0.0
+                    if 0.0 < s0 < self._rel_std:
+                        f = self._rel_std / s0
+                        for j in (i, 2 + i):
+                            P[j, :] *= f
+                            P[:, j] *= f
+                        self.releases += 1
+        self._rel_held = math.nan
+        self._rel_count = 0
 
 
 def _fill_estimate(est, x: np.ndarray) -> None:
@@ -245,7 +353,7 @@ def scalar_position_update(x: np.ndarray, P: np.ndarray, z: float, R: float, tau
     np.subtract(tmp, P, out=P)
 
 
-class GearboxEKF(Observer):
+class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
     """Fast hand-written EKF (same model and maths as :class:`GearboxFilterpyEKF`).
 
     Attributes ``x`` (6,) and ``P`` (6, 6) are the current estimate and covariance.
@@ -261,101 +369,50 @@ class GearboxEKF(Observer):
 
     def __init__(self, params: GearboxObserverParams, dt_s: float) -> None:
         super().__init__(params, dt_s)
-        self._supply = supply_state_enabled(params)
-        nx = 7 if self._supply else 6
-        self.x = np.zeros(nx)
-        self.P = np.zeros((nx, nx))
+        self._init_supply()
+        self.x = np.zeros(6)
+        self.P = np.zeros((6, 6))
         self.cc = np.empty(3)  # control-chamber sub-state [p_c, m_c, V_c] (model, not a filter state)
         self._A = np.zeros((6, 6))  # I + h J (the substep map's Jacobian)
         self._work = np.empty((3, 6, 6))  # matrix_power's buffers
-        self._tmp = np.empty((nx, nx))
-        self._k = np.empty(nx)  # scalar-update scratch (also what subclasses' extra updates use)
-        if self._supply:
-            self._a6 = np.empty(36)
-            self._A7 = np.zeros((7, 7))
-            self._work7 = np.empty((3, 7, 7))
-            self._Q7 = np.zeros((7, 7))
-            self._col = np.empty(7)
-            self._row = np.empty(7)
+        self._tmp = np.empty((6, 6))
+        self._k = np.empty(6)  # scalar-update scratch (also what subclasses' extra updates use)
         self.valves = gm.ValveDelay(2, params.valve_delay_on_s, params.valve_delay_off_s, dt_s,
                                      params.valve_ramp_s)
         self.reset(0.0)
         self.estimate.valid = False
 
-    def reset(self, position_m: float) -> None:
+    def _constants(self) -> None:
+        """The model's float constants and the state bounds, from ``params``."""
         p = self.params
         self._c = gm.model_constants(p)
-        self._qrate = tuple(q_rate_diag(p).tolist())
-        self._flow_rel = float(p.sigma_flow_rel)
-        self._tau_model = float(p.tau_model_s)
         self._bounds = (float(p.v_max), float(p.x_low), float(p.x_high), float(p.V1_dead), float(p.A1),
                         float(p.V2_dead), float(p.A2), 0.5 * p.p_atm, 1.2 * p.p_sup,
                         R_AIR * gm.T_MAX_K, R_AIR * gm.T_MIN_K)
+
+    def _supply_changed(self) -> None:
+        self._constants()
+
+    def reset(self, position_m: float) -> None:
+        p = self.params
+        self._constants()
+        self._qrate = tuple(q_rate_diag(p).tolist())
+        self._flow_rel = float(p.sigma_flow_rel)
+        self._tau_model = float(p.tau_model_s)
         self.R = measurement_variance(p)
         self._tau = float(p.pos_delay_s)
         self.valves.reset()
-        if self._supply:
-            self.x[6] = p.p_sup
-            self._psup_q = float(p.sigma_psup) ** 2
-            self._psup_lo, self._psup_hi = supply_bounds(p)
-            gm.rest_state(p, position_m, out=self.x[:6])
-            gm.control_rest_state(p, position_m, out=self.cc)
-            initial_covariance_supply(p, self.x, out=self.P)
-        else:
-            gm.rest_state(p, position_m, out=self.x)
-            gm.control_rest_state(p, position_m, out=self.cc)
-            initial_covariance(p, self.x, out=self.P)
+        self._init_release()
+        gm.rest_state(p, position_m, out=self.x)
+        gm.control_rest_state(p, position_m, out=self.cc)
+        initial_covariance(p, self.x, out=self.P)
         _fill_estimate(self.estimate, self.x)
 
-    @property
-    def supply_pressure_pa(self) -> float:
-        """The supply pressure the model runs at: the 7th state's estimate, else ``params.p_sup``."""
-        return float(self.x[6]) if self._supply else float(self.params.p_sup)
-
-    def _step_supply(self, u1: float, u2: float, z: float | None, dt: float) -> None:
-        """One step of the supply-estimating EKF (7 states; the same maths as the filterpy reference)."""
-        x = self.x
-        P = self.P
-        c = gm.supply_constants(self._c, float(x[6]))
-        F, flows0 = gm.supply_transition_jacobian(c, x, self.cc, u1, u2, dt, self._a6, self._A7, self._work7)
-        Q = self._Q7
-        Q.fill(0.0)
-        if flows0 is not None:
-            for i in range(6):
-                Q[i, i] = self._qrate[i] * dt
-            a = self._flow_rel
-            if a > 0.0:
-                cq = self._tau_model * dt
-                md1, h1, md2, h2 = flows0
-                xp = float(x[4])
-                for i, md, hh, vol in ((0, md1, h1, c[5] + c[2] * (xp - c[0])),
-                                       (1, md2, h2, c[6] + c[3] * (c[1] - xp))):
-                    gp = a * _KR * hh / vol
-                    gmd = a * md
-                    Q[i, i] += cq * gp * gp
-                    Q[i, 2 + i] = Q[2 + i, i] = cq * gp * gmd
-                    Q[2 + i, 2 + i] += cq * gmd * gmd
-            Q[6, 6] = self._psup_q * dt
-            r = gm.propagate_floats(c, *_S6.unpack_from(x), *_S3.unpack_from(self.cc), u1, u2, dt, flows0)
-            _S6.pack_into(x, 0, *r[:6])
-            _S3.pack_into(self.cc, 0, *r[6:])
-        tmp = self._tmp
-        F.dot(P, tmp)
-        tmp.dot(F.T, P)
-        P += Q
-        if z is not None:
-            scalar_position_update(x, P, float(z), self.R, self._tau, self._k, self._col, self._row, tmp)
-            gm.bound_state(self.params, x)
-            ps = float(x[6])
-            if not ps >= self._psup_lo:
-                x[6] = self._psup_lo
-            elif ps > self._psup_hi:
-                x[6] = self._psup_hi
-        _fill_estimate(self.estimate, x)
-
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
+        self._ps_age_s += dt_s
         c = self._c
         P = self.P
+        self._release_check(u, z, dt_s, P)
         self.valves.step(u, dt_s)  # what the valves do now: the command of one dead time ago
         ue = self.valves.out_f
         u1 = ue[0]
@@ -369,9 +426,6 @@ class GearboxEKF(Observer):
         elif u2 > 1.0:
             u2 = 1.0
         dt = float(dt_s)
-        if self._supply:
-            self._step_supply(u1, u2, z, dt)
-            return
         p1, p2, m1, m2, xp, v = _S6.unpack_from(self.x)
         pc, mc, vc = _S3.unpack_from(self.cc)
         if dt > 0.0:
@@ -598,7 +652,7 @@ class GearboxEKF(Observer):
         est.valid = True
 
 
-class GearboxFilterpyEKF(Observer):
+class GearboxFilterpyEKF(HoldRelease, MeasuredSupply, Observer):
     """Reference EKF: ``filterpy.kalman.ExtendedKalmanFilter(dim_x=6, dim_z=1)`` on the control model."""
 
     Params = GearboxObserverParams
@@ -606,20 +660,17 @@ class GearboxFilterpyEKF(Observer):
 
     def __init__(self, params: GearboxObserverParams, dt_s: float) -> None:
         super().__init__(params, dt_s)
-        self._supply = supply_state_enabled(params)
-        nx = 7 if self._supply else 6
-        self._nx = nx
+        self._init_supply()
         # imported here, not at module level: filterpy pulls in scipy.stats (~1.7 s), which
         # the daemon's fast EKF, sim-ecu and the supervisor never need
         from filterpy.kalman import ExtendedKalmanFilter
 
-        self.kf = ExtendedKalmanFilter(dim_x=nx, dim_z=1)
+        self.kf = ExtendedKalmanFilter(dim_x=6, dim_z=1)
         self.kf.predict_x = self._predict_x  # nonlinear propagation instead of F x + B u
         self.kf.R = np.array([[measurement_variance(params)]])
         self._qrate = q_rate_diag(params)
         self._dt = float(dt_s)
-        self._mp = params  # the model's params for this step (the supply at its estimate, if a state)
-        self._H = np.zeros((1, nx))
+        self._H = np.zeros((1, 6))
         self._H[0, _IX] = 1.0
         self._H[0, _IV] = -params.pos_delay_s
         self.cc = np.empty(3)  # control-chamber sub-state [p_c, m_c, V_c] (model, not a filter state)
@@ -637,11 +688,8 @@ class GearboxFilterpyEKF(Observer):
         return self.kf.P
 
     def _predict_x(self, u=0) -> None:
-        x = self.kf.x[:, 0]
-        xn = gm.propagate(self._mp, x[:6], u, self._dt, self.cc)
-        if self._supply:
-            xn = np.append(xn, x[6])
-        self.kf.x = xn.reshape(self._nx, 1)
+        xn = gm.propagate(self.params, self.kf.x[:, 0], u, self._dt, self.cc)
+        self.kf.x = xn.reshape(6, 1)
 
     def _hjac(self, x: np.ndarray) -> np.ndarray:
         return self._H
@@ -651,53 +699,28 @@ class GearboxFilterpyEKF(Observer):
 
     def reset(self, position_m: float) -> None:
         self.valves.reset()
+        self._init_release()
         x = gm.rest_state(self.params, position_m)
         gm.control_rest_state(self.params, position_m, out=self.cc)
-        if self._supply:
-            x = np.append(x, self.params.p_sup)
-            self.kf.P = initial_covariance_supply(self.params, x)
-        else:
-            self.kf.P = initial_covariance(self.params, x)
-        self.kf.x = x.reshape(self._nx, 1).copy()
+        self.kf.P = initial_covariance(self.params, x)
+        self.kf.x = x.reshape(6, 1).copy()
         _fill_estimate(self.estimate, x)
 
-    @property
-    def supply_pressure_pa(self) -> float:
-        """The supply pressure the model runs at: the 7th state's estimate, else ``params.p_sup``."""
-        return float(self.kf.x[6, 0]) if self._supply else float(self.params.p_sup)
-
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
+        self._ps_age_s += dt_s
+        self._release_check(u, z, dt_s, self.kf.P)
         mp = self.params
         ue = self.valves.step(u, dt_s)
         uu = np.array([float(ue[0]), float(ue[1])])
         self._dt = float(dt_s)
-        if self._supply:
-            # the model at the supply estimate; F = [[F6, dx/dp_sup], [0, 1]], Q = [[Q6, 0], [0, sigma^2 dt]]
-            x = self.kf.x[:, 0]
-            mp = dataclasses.replace(self.params, p_sup=float(x[6]))
-            self._mp = mp
-            F, _ = gm.supply_transition_jacobian(gm.model_constants(mp), x, self.cc, gm._sat(uu[0]), gm._sat(uu[1]),
-                                                 self._dt, np.empty(36), np.zeros((7, 7)), np.empty((3, 7, 7)))
-            self.kf.F = F.copy()
-            Q = np.zeros((7, 7))
-            if self._dt > 0.0:
-                Q[:6, :6] = process_noise(mp, x[:6], uu, dt_s, self._qrate)
-                Q[6, 6] = self.params.sigma_psup ** 2 * self._dt
-            self.kf.Q = Q
-        else:
-            self.kf.F = gm.transition_jacobian(mp, self.kf.x[:, 0], uu, dt_s, self.cc)
-            self.kf.Q = process_noise(mp, self.kf.x[:, 0], uu, dt_s, self._qrate)
+        self.kf.F = gm.transition_jacobian(mp, self.kf.x[:, 0], uu, dt_s, self.cc)
+        self.kf.Q = process_noise(mp, self.kf.x[:, 0], uu, dt_s, self._qrate)
         self.kf.predict(uu)
         if z is not None:
             self.kf.update(float(z), self._hjac, self._hx)
-            x = self.kf.x[:, 0]
-            gm.bound_state(self.params, x)
-            if self._supply:
-                lo, hi = supply_bounds(self.params)
-                x[6] = min(max(float(x[6]), lo), hi)
+            gm.bound_state(self.params, self.kf.x[:, 0])
         _fill_estimate(self.estimate, self.kf.x[:, 0])
 
 
-__all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "model_params",
-           "q_rate_diag", "process_noise", "measurement_variance", "initial_covariance", "scalar_position_update",
-           "supply_state_enabled", "supply_bounds", "initial_covariance_supply"]
+__all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "MeasuredSupply", "HoldRelease", "model_params",
+           "q_rate_diag", "process_noise", "measurement_variance", "initial_covariance", "scalar_position_update"]

@@ -422,8 +422,7 @@ def supply_constants(c: tuple, p_sup: float) -> tuple:
     """:func:`model_constants` ``c`` with the supply pressure replaced by ``p_sup``.
 
     The same numbers as ``model_constants(dataclasses.replace(mp, p_sup=p_sup))``, bit for
-    bit (same operations): the supply-estimating EKF (``psup_std > 0``) runs the model at its
-    current supply estimate.
+    bit (same operations).
     """
     ps = float(p_sup)
     lst = list(c)
@@ -432,65 +431,6 @@ def supply_constants(c: tuple, p_sup: float) -> tuple:
     lst[32] = PC_MAX_REL * ps
     lst[36] = c[15] * ps * RHO_ANR * c[21]
     return tuple(lst)
-
-
-def supply_sensitivity(c: tuple, p1: float, p2: float, m1: float, m2: float, xp: float,
-                       u1: float, u2: float) -> tuple[float, float, float, float]:
-    """``d f / d p_sup`` of the chamber rates: ``(dp1'/dps, dp2'/dps, dm1'/dps, dm2'/dps)``.
-
-    Only the supply paths depend on ``p_sup`` (``u_i C_in``, ISO 6358 partials of
-    :func:`iso6358_flow_partials`: supply upstream when filling, downstream on back-flow);
-    the mechanics do not (the control chamber's ``p_c`` is a known input of the Jacobian).
-    ``u1``, ``u2`` saturated openings; ``c`` the constants at the supply estimate.
-    """
-    x_low, x_high, A1, A2 = c[0], c[1], c[2], c[3]
-    p_sup, T_sup, b, C_in = c[8], c[9], c[12], c[19]
-    out = []
-    for p, m, cs, vol in ((p1, m1, u1 * C_in, c[5] + A1 * (xp - x_low)),
-                          (p2, m2, u2 * C_in, c[6] + A2 * (x_high - xp))):
-        dmd = dh = 0.0
-        if cs > 0.0:
-            if p_sup > p:  # filling: p_sup is upstream
-                _q, q_up, _q_dn, _q_t = iso6358_flow_partials(p_sup, T_sup, p, cs, b)
-                dmd = q_up
-                dh = T_sup * q_up
-            elif p_sup < p:  # back-flow into the supply line: p_sup is downstream
-                t = p * vol * _INV_R / m
-                _q, _q_up, q_dn, _q_t = iso6358_flow_partials(p, t, p_sup, cs, b)
-                dmd = -q_dn
-                dh = -(t * q_dn)
-        out.append((_KR * dh / vol, dmd))
-    return out[0][0], out[1][0], out[0][1], out[1][1]
-
-
-def supply_transition_jacobian(c: tuple, x: Sequence[float], cc: Sequence[float], u1: float, u2: float,
-                               dt: float, a6: np.ndarray, a7: np.ndarray, work: np.ndarray) -> tuple:
-    """Discrete transition Jacobian (7x7) of the state ``[p1, p2, m1, m2, x, v, p_sup]``.
-
-    ``p_sup`` is a random walk (its row is ``e_6``); per substep ``A = [[I + h J, h b], [0, 1]]``
-    with ``J`` of :func:`jacobian_floats` and ``b`` of :func:`supply_sensitivity` at the
-    start-of-step state (``c`` at the supply estimate ``x[6]``); ``F = A^n``. ``a6`` (36,)
-    float buffer (6x6), ``a7`` (7, 7) and ``work`` (3, 7, 7) scratch. Returns
-    ``(F, flows0)`` with ``flows0`` as :func:`jacobian_floats` returns it (``u`` saturated).
-    """
-    n = math.ceil(dt / c[35] - 1e-9) if dt > 0.0 else 0
-    if n < 1:
-        a7.fill(0.0)
-        a7.flat[::8] = 1.0
-        return a7, None
-    h = dt / n
-    p1, p2, m1, m2, xp, v = (float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), float(x[5]))
-    flows0 = jacobian_floats(c, p1, p2, m1, m2, xp, v, float(cc[0]), u1, u2, h, 1.0, a6)
-    a7[:6, :6] = a6.reshape(6, 6)
-    b0, b1, b2, b3 = supply_sensitivity(c, p1, p2, m1, m2, xp, u1, u2)
-    a7[0, 6] = h * b0
-    a7[1, 6] = h * b1
-    a7[2, 6] = h * b2
-    a7[3, 6] = h * b3
-    a7[4, 6] = a7[5, 6] = 0.0
-    a7[6, :6] = 0.0
-    a7[6, 6] = 1.0
-    return matrix_power(a7, n, work), flows0
 
 
 def _chamber_partials(c: tuple, cs: float, ce: float, p: float,
@@ -1234,8 +1174,6 @@ __all__ = [
     "jacobian_floats",
     "model_constants",
     "supply_constants",
-    "supply_sensitivity",
-    "supply_transition_jacobian",
     "propagate",
     "propagate_floats",
     "matrix_power",

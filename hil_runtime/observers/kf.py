@@ -42,6 +42,7 @@ from . import gearbox_model as gm
 from .base import Observer
 from .ekf import (
     GearboxObserverParams,
+    MeasuredSupply,
     _fill_estimate,
     initial_covariance,
     measurement_variance,
@@ -54,7 +55,7 @@ _K = KAPPA_AIR
 _KM1 = KAPPA_AIR - 1.0
 
 
-class GearboxLinearKF(Observer):
+class GearboxLinearKF(MeasuredSupply, Observer):
     """Seed-000 linearized KF. ``x`` (6,), ``P`` (6, 6); ``A``, ``B`` hold the last matrices."""
 
     Params = GearboxObserverParams
@@ -62,6 +63,7 @@ class GearboxLinearKF(Observer):
 
     def __init__(self, params: GearboxObserverParams, dt_s: float) -> None:
         super().__init__(params, dt_s)
+        self._init_supply()
         self.x = np.zeros(6)
         self.P = np.zeros((6, 6))
         self.A = np.zeros((6, 6))
@@ -127,6 +129,7 @@ class GearboxLinearKF(Observer):
         return md1, md2
 
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
+        self._ps_age_s += dt_s
         mp = self.params
         x = self.x
         P = self.P

@@ -40,7 +40,7 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from ..params import param
 from . import gearbox_model as gm
 from .base import Observer
-from .ekf import GearboxObserverParams, _fill_estimate, initial_covariance, measurement_variance, process_noise, \
+from .ekf import GearboxObserverParams, MeasuredSupply, _fill_estimate, initial_covariance, measurement_variance, process_noise, \
     q_rate_diag
 
 SCALE = np.array([1e5, 1e5, 1e-5, 1e-5, 1e-3, 1.0])
@@ -72,7 +72,7 @@ def robust_sqrt(a: np.ndarray) -> np.ndarray:
         return (v * np.sqrt(w)).T
 
 
-class GearboxUKF(Observer):
+class GearboxUKF(MeasuredSupply, Observer):
     """filterpy UKF on the control model. ``x`` (6,) and ``P`` (6, 6) in SI (properties)."""
 
     Params = GearboxUKFParams
@@ -80,6 +80,7 @@ class GearboxUKF(Observer):
 
     def __init__(self, params: GearboxUKFParams, dt_s: float) -> None:
         super().__init__(params, dt_s)
+        self._init_supply()
         self.points = MerweScaledSigmaPoints(6, alpha=params.ukf_alpha, beta=params.ukf_beta,
                                              kappa=params.ukf_kappa, sqrt_method=robust_sqrt)
         self.kf = UnscentedKalmanFilter(dim_x=6, dim_z=1, dt=dt_s, hx=self._hx, fx=self._fx, points=self.points)
@@ -130,6 +131,7 @@ class GearboxUKF(Observer):
         return x
 
     def step(self, u: Sequence[float], z: float | None, dt_s: float) -> None:
+        self._ps_age_s += dt_s
         mp = self.params
         ue = self.valves.step(u, dt_s)
         self._u[0] = gm._sat(ue[0])

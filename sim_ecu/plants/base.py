@@ -13,6 +13,9 @@ Contract (checked for every registered plant by tests/unit/test_contracts.py):
   the commanded valve input ``u`` held constant (the plant's own valve model adds
   delays and dynamics; it integrates internally at its own fine step).
 * ``measure()``: the position sensor reading now (m): delayed, quantized, noisy.
+* ``aux_outputs`` / ``measure_aux(out)``: optional further sensors carried in the
+  position frame (DBC signal names, e.g. ``SupplyPressure``): ``measure_aux`` writes
+  the readings (SI) of those keys that ``out`` holds; default none.
 * ``truth``: a :class:`Truth` updated in place; simulation truth for validation.
 * ``time_s``: simulated time since reset.
 """
@@ -42,6 +45,7 @@ class Truth:
 class Plant(ABC):
     Params: ClassVar[type]
     inputs: ClassVar[tuple[str, ...]]
+    aux_outputs: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, params: Any, rng: np.random.Generator) -> None:
         self.params = params
@@ -57,3 +61,6 @@ class Plant(ABC):
 
     @abstractmethod
     def measure(self) -> float: ...
+
+    def measure_aux(self, out: dict[str, float]) -> None:
+        """Write the auxiliary sensor readings (SI) for the keys of ``out``; default: none."""

@@ -170,6 +170,13 @@ class GearboxPlantParams:
                                        doc="position quantisation step (0 = off); 0.01 mm, a 12-bit reading over ~40 mm")
     sensor_noise_m: float = param(2e-5, unit="m", min=0.0,
                                   doc="position sensor Gaussian noise sigma (0 = off); 0.02 mm, typical Hall/PLCD sensor")
+    # --- supply pressure sensor (SupplyPressure in the position frame) -----------------
+    supply_sensor_noise_pa: float = param(1e3, unit="Pa", min=0.0,
+                                          doc="supply pressure sensor Gaussian noise sigma (0 = off); 1 kPa, a 0-16 bar "
+                                              "piezo-resistive transducer (0.25 % FS accuracy = 4 kPa; noise well below it)")
+    supply_sensor_resolution_pa: float = param(5e2, unit="Pa", min=0.0,
+                                               doc="supply pressure quantisation step (0 = off); 0.5 kPa, a 12-bit reading "
+                                                   "over 0-2 MPa")
     # --- numerics --------------------------------------------------------------------
     integration_step_s: float = param(5e-5, unit="s", min=1e-7, max=1e-3,
                                       doc="fixed internal step; 50 us resolves the ~0.3 ms pneumatic and ~1.3 ms mechanical "
@@ -200,6 +207,7 @@ class GearboxPlant(Plant):
 
     Params = GearboxPlantParams
     inputs = ("Solenoid1", "Solenoid2")
+    aux_outputs = ("SupplyPressure",)
 
     def __init__(self, params: GearboxPlantParams, rng: np.random.Generator) -> None:
         super().__init__(params, rng)
@@ -209,8 +217,9 @@ class GearboxPlant(Plant):
         self._hist_t = [0.0] * self._hist_n
         self._hist_x = [0.0] * self._hist_n
         self._hist_i = 0
+        self.supply_pa = float(params.p_sup)  # the supply line now (set_supply_pa: fault injection)
         self.truth.extra.update(
-            fp_position_m=0.0, fp_velocity_m_s=0.0, control_pressure_pa=0.0, control_temperature_k=0.0,
+            supply_pressure_pa=self.supply_pa, fp_position_m=0.0, fp_velocity_m_s=0.0, control_pressure_pa=0.0, control_temperature_k=0.0,
             valve_opening_1=0.0, valve_opening_2=0.0,
         )
         self.reset()
@@ -257,9 +266,20 @@ class GearboxPlant(Plant):
             raise ValueError(f"chamber must be 0, 1 or 2, got {chamber}")
         self._update_truth()
 
+    def set_supply_pa(self, pressure_pa: float) -> None:
+        """Change the supply line's pressure (absolute, Pa) from now on (a supply drop, a
+        regulator change); ``reset`` restores ``params.p_sup``."""
+        p = float(pressure_pa)
+        if not p > self.params.p_atm:
+            raise ValueError(f"supply pressure must exceed p_atm ({self.params.p_atm} Pa), got {p} Pa")
+        self.supply_pa = p
+        self.truth.extra["supply_pressure_pa"] = p
+
     # ------------------------------------------------------------------ contract
     def reset(self, position_m: float | None = None) -> None:
         p = self.params
+        self.supply_pa = float(p.p_sup)
+        self.truth.extra["supply_pressure_pa"] = self.supply_pa
         x = 0.0 if position_m is None else float(position_m)
         if not (p.x_low <= x <= p.x_high):
             raise ValueError(f"position_m {x} outside the end stops [{p.x_low}, {p.x_high}]")
@@ -335,7 +355,7 @@ class GearboxPlant(Plant):
         v1d = p.v1_dead
         v2d = p.v2_dead
         vcd = p.vc_dead
-        psup = p.p_sup
+        psup = self.supply_pa
         tsup = p.t_sup
         patm = p.p_atm
         tamb = p.t_amb
@@ -703,12 +723,24 @@ class GearboxPlant(Plant):
             i = j
         return hx[i]
 
+    def _sensor(self, y: float, noise: float, resolution: float) -> float:
+        """A reading of ``y``: Gaussian noise (sigma ``noise``, from the plant's rng), then quantised."""
+        if noise > 0.0:
+            y += noise * float(self.rng.standard_normal())
+        if resolution > 0.0:
+            y = round(y / resolution) * resolution
+        return y
+
+    def measure_supply(self) -> float:
+        """The supply pressure sensor now (Pa, absolute): noisy, quantised, no delay."""
+        p = self.params
+        return self._sensor(self.supply_pa, p.supply_sensor_noise_pa, p.supply_sensor_resolution_pa)
+
+    def measure_aux(self, out: dict[str, float]) -> None:
+        """Fill the auxiliary sensor signals of the position frame that ``out`` holds."""
+        if "SupplyPressure" in out:
+            out["SupplyPressure"] = self.measure_supply()
+
     def measure(self) -> float:
         p = self.params
-        y = self.delayed_position()
-        if p.sensor_noise_m > 0.0:
-            y += p.sensor_noise_m * float(self.rng.standard_normal())
-        res = p.sensor_resolution_m
-        if res > 0.0:
-            y = round(y / res) * res
-        return y
+        return self._sensor(self.delayed_position(), p.sensor_noise_m, p.sensor_resolution_m)

@@ -138,7 +138,7 @@ def test_tx_counter_wraps_and_crc_is_profile2(db):
 def test_tx_si_conversion(db):
     tx = TxFrame(db, "ActuatorPosition")
     m = db.get_message_by_name("ActuatorPosition")
-    d = m.decode(tx.encode({"SensorStatus": 0, "Position": -0.0125}), decode_choices=False)
+    d = m.decode(tx.encode({"SensorStatus": 0, "Position": -0.0125, "SupplyPressure": 9.5e5}), decode_choices=False)
     assert d["Position"] == pytest.approx(-12.5)  # m -> mm on the wire
     est = TxFrame(db, "ObserverEstimate")
     d = db.get_message_by_name("ObserverEstimate").decode(
@@ -167,11 +167,11 @@ def test_tx_errors(db):
     with pytest.raises(CodecError, match="missing value for signal SensorStatus"):
         tx.encode({"Position": 0.0})
     with pytest.raises(CodecError, match="unknown signal.*Speed"):
-        tx.encode({"Position": 0.0, "SensorStatus": 0, "Speed": 1.0})
+        tx.encode({"Position": 0.0, "SensorStatus": 0, "SupplyPressure": 9.5e5, "Speed": 1.0})
     with pytest.raises(CodecError, match="ActuatorPosition"):
-        tx.encode({"Position": 0.031, "SensorStatus": 0})  # 31 mm > 30 mm
+        tx.encode({"Position": 0.031, "SensorStatus": 0, "SupplyPressure": 9.5e5})  # 31 mm > 30 mm
     with pytest.raises(CodecError, match="not finite"):
-        tx.encode({"Position": float("nan"), "SensorStatus": 0})
+        tx.encode({"Position": float("nan"), "SensorStatus": 0, "SupplyPressure": 9.5e5})
     st_tx = TxFrame(db, "RuntimeStatus")
     with pytest.raises(CodecError, match="no CRC"):
         st_tx.encode({s: 0 for s in st_tx.signals}, corrupt_crc=True)
@@ -200,22 +200,22 @@ def test_plain_status_counter(db):
 
 def test_rx_accepts_and_converts_to_si(db):
     tx, rx = TxFrame(db, "ActuatorPosition"), RxFrame(db, "ActuatorPosition")
-    assert rx.signals == ("SensorStatus", "Position") and rx.monitor_only is False
+    assert rx.signals == ("SensorStatus", "Position", "SupplyPressure") and rx.monitor_only is False
     values = rx.values
-    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.0123})) is None
+    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.0123, "SupplyPressure": 9.5e5})) is None
     assert rx.values is values  # the same dict, reused
     assert rx.values["Position"] == pytest.approx(0.0123) and rx.values["SensorStatus"] == 0.0
     assert isinstance(rx.values["SensorStatus"], float)
     assert rx.rx_count == 1
     # the range limits themselves are accepted despite float scaling noise
-    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.030})) is None
-    assert rx.check(tx.encode({"SensorStatus": 1, "Position": -0.030})) is None
+    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.030, "SupplyPressure": 9.5e5})) is None
+    assert rx.check(tx.encode({"SensorStatus": 1, "Position": -0.030, "SupplyPressure": 9.5e5})) is None
     assert rx.values["Position"] == pytest.approx(-0.030) and rx.values["SensorStatus"] == 1.0
 
 
 def test_rx_length(db):
     tx, rx = TxFrame(db, "ActuatorPosition"), RxFrame(db, "ActuatorPosition")
-    data = tx.encode({"SensorStatus": 0, "Position": 0.001})
+    data = tx.encode({"SensorStatus": 0, "Position": 0.001, "SupplyPressure": 9.5e5})
     assert rx.check(data[:3]) is RejectReason.length
     assert rx.check(data + b"\x00") is RejectReason.length
     assert rx.check(b"") is RejectReason.length
@@ -224,8 +224,8 @@ def test_rx_length(db):
 
 def test_rx_crc(db):
     tx, rx = TxFrame(db, "ActuatorPosition"), RxFrame(db, "ActuatorPosition")
-    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.001}, corrupt_crc=True)) is RejectReason.crc
-    good = bytearray(tx.encode({"SensorStatus": 0, "Position": 0.001}))
+    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.001, "SupplyPressure": 9.5e5}, corrupt_crc=True)) is RejectReason.crc
+    good = bytearray(tx.encode({"SensorStatus": 0, "Position": 0.001, "SupplyPressure": 9.5e5}))
     good[3] ^= 0x01  # one flipped payload bit
     assert rx.check(bytes(good)) is RejectReason.crc
     # a frame of another message (other data id) with the right length
@@ -306,13 +306,13 @@ def test_rx_check_order(db):
 
 def test_rejected_frame_never_changes_values(db):
     tx, rx = TxFrame(db, "ActuatorPosition"), RxFrame(db, "ActuatorPosition")
-    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.005})) is None
+    assert rx.check(tx.encode({"SensorStatus": 0, "Position": 0.005, "SupplyPressure": 9.5e5})) is None
     before = dict(rx.values)
     for bad in (
-        tx.encode({"SensorStatus": 1, "Position": 0.010}, corrupt_crc=True),
-        tx.encode({"SensorStatus": 1, "Position": 0.010})[:2],
+        tx.encode({"SensorStatus": 1, "Position": 0.010, "SupplyPressure": 9.5e5}, corrupt_crc=True),
+        tx.encode({"SensorStatus": 1, "Position": 0.010, "SupplyPressure": 9.5e5})[:2],
         raw_frame(db, "ActuatorPosition", {"Counter": 2, "SensorStatus": 3}, data_id=0x0B),
-        tx.encode({"SensorStatus": 1, "Position": 0.010}, counter=9),
+        tx.encode({"SensorStatus": 1, "Position": 0.010, "SupplyPressure": 9.5e5}, counter=9),
     ):
         assert rx.check(bad) is not None
         assert rx.values == before
@@ -325,16 +325,16 @@ def test_router(db):
     r = RxRouter(db, ["ActuatorPosition", "GearRequest"], monitor_names=["SimTruthPressure", "SimTruthMotion"])
     assert r.frame_ids == [0x0B0, 0x100, 0x400, 0x401]
     pos_tx, truth_tx = TxFrame(db, "ActuatorPosition"), TxFrame(db, "SimTruthPressure")
-    rx = r.receive(0x0B0, pos_tx.encode({"SensorStatus": 0, "Position": 0.002}))
+    rx = r.receive(0x0B0, pos_tx.encode({"SensorStatus": 0, "Position": 0.002, "SupplyPressure": 9.5e5}))
     assert rx is r["ActuatorPosition"] and not rx.monitor_only and rx.values["Position"] == pytest.approx(0.002)
     t = r.receive(0x400, truth_tx.encode({"TruePressure1": 9.5e5, "TruePressure2": 1e5,
                                           "TrueTemperature1": 293.15, "TrueTemperature2": 280.0}))
     assert t is r["SimTruthPressure"] and t.monitor_only
     assert t.values["TruePressure1"] == pytest.approx(9.5e5) and t.values["TrueTemperature1"] == pytest.approx(293.15)
     assert r.receive(0x0A0, b"\x00\x00") is None  # ValveCommand: not consumed by this node
-    assert r.receive(0x0B0, pos_tx.encode({"SensorStatus": 0, "Position": 0.0}), is_extended=True) is None
+    assert r.receive(0x0B0, pos_tx.encode({"SensorStatus": 0, "Position": 0.0, "SupplyPressure": 9.5e5}), is_extended=True) is None
     assert r.receive(0x0B0, b"\x00") is None
-    assert r.receive(0x0B0, pos_tx.encode({"SensorStatus": 0, "Position": 0.0}, corrupt_crc=True)) is None
+    assert r.receive(0x0B0, pos_tx.encode({"SensorStatus": 0, "Position": 0.0, "SupplyPressure": 9.5e5}, corrupt_crc=True)) is None
     assert r.counters.as_dict() == {"crc": 1, "counter": 0, "length": 1, "range": 0, "unknown": 2}
     assert r.accepted == 2
     with pytest.raises(CodecError, match="twice"):
@@ -391,18 +391,18 @@ def test_frame_bits():
 def test_busload_table_and_totals(db):
     periods = {"ValveCommand": 1e-3, "ActuatorPosition": 1e-3, "RuntimeStatus": 10e-3}
     load, table = busload.check_busload(db, periods, 1_000_000, 0.7)
-    assert load == pytest.approx((75 + 95) / 1e6 / 1e-3 + 135 / 1e6 / 10e-3)
+    assert load == pytest.approx((75 + 115) / 1e6 / 1e-3 + 135 / 1e6 / 10e-3)
     assert table.total == load
     assert table.by_sender["HIL"] == pytest.approx(0.075 + 0.0135)
-    assert table.by_sender["ECU"] == pytest.approx(0.095)
+    assert table.by_sender["ECU"] == pytest.approx(0.115)
     row = {r.message: r for r in table.rows}["ActuatorPosition"]
-    assert (row.sender, row.dlc, row.bits, row.period_s) == ("ECU", 4, 95, 1e-3)
+    assert (row.sender, row.dlc, row.bits, row.period_s) == ("ECU", 6, 115, 1e-3)
     assert "ValveCommand" in table.format() and "total" in table.format()
 
 
 def test_busload_over_limit(db):
     periods = {"ValveCommand": 1e-3, "ActuatorPosition": 1e-3}
-    with pytest.raises(busload.BusloadError, match=r"bus load 68\.0 % at 250000 bit/s exceeds the limit 50 %") as err:
+    with pytest.raises(busload.BusloadError, match=r"bus load 76\.0 % at 250000 bit/s exceeds the limit 50 %") as err:
         busload.check_busload(db, periods, 250_000, 0.5)
     assert isinstance(err.value, ConfigError)
-    assert "ActuatorPosition 38.0 %" in str(err.value)
+    assert "ActuatorPosition 46.0 %" in str(err.value)

@@ -185,7 +185,7 @@ def test_fast_frame_reuses_values_dict_and_keeps_types():
     tx, rx = TxFrame(GEARBOX, "ActuatorPosition"), RxFrame(GEARBOX, "ActuatorPosition")
     values = rx.values
     for k in range(5):
-        assert rx.check(tx.encode({"SensorStatus": k % 2, "Position": 0.001 * k})) is None
+        assert rx.check(tx.encode({"SensorStatus": k % 2, "Position": 0.001 * k, "SupplyPressure": 9.5e5})) is None
         assert rx.values is values
         assert all(type(v) is float for v in values.values())
     assert rx.rx_count == 5
@@ -298,16 +298,16 @@ def test_encode_rounding_ties_and_tolerance():
     m = GEARBOX.get_message_by_name("ActuatorPosition")
     for k in range(-40, 41):
         pos = (k + 0.5) * 1e-6  # half a count of 0.001 mm
-        a = fast.encode({"SensorStatus": 0, "Position": pos}, counter=0)
-        assert a == slow.encode({"SensorStatus": 0, "Position": pos}, counter=0)
+        a = fast.encode({"SensorStatus": 0, "Position": pos, "SupplyPressure": 9.5e5}, counter=0)
+        assert a == slow.encode({"SensorStatus": 0, "Position": pos, "SupplyPressure": 9.5e5}, counter=0)
         assert m.decode(a, scaling=False)["Position"] == round((pos / 1e-3 - 0) / 0.001)
     for pos in (0.030 + 0.9e-12, -0.030 - 0.9e-12):  # inside cantools' tolerance of 1e-6 counts
-        assert fast.encode({"SensorStatus": 1, "Position": pos}) == slow.encode({"SensorStatus": 1, "Position": pos})
+        assert fast.encode({"SensorStatus": 1, "Position": pos, "SupplyPressure": 9.5e5}) == slow.encode({"SensorStatus": 1, "Position": pos, "SupplyPressure": 9.5e5})
     for pos in (0.030 + 2e-12, -0.030 - 2e-12):  # just outside: both raise the same error
-        assert outcome(fast.encode, {"SensorStatus": 1, "Position": pos}) == outcome(
-            slow.encode, {"SensorStatus": 1, "Position": pos}
+        assert outcome(fast.encode, {"SensorStatus": 1, "Position": pos, "SupplyPressure": 9.5e5}) == outcome(
+            slow.encode, {"SensorStatus": 1, "Position": pos, "SupplyPressure": 9.5e5}
         )
-        assert outcome(fast.encode, {"SensorStatus": 1, "Position": pos})[0] == "err"
+        assert outcome(fast.encode, {"SensorStatus": 1, "Position": pos, "SupplyPressure": 9.5e5})[0] == "err"
 
 
 def test_value_table_entries_bypass_the_range_like_cantools():
@@ -417,7 +417,7 @@ def test_check_equals_cantools(case):
 
 def test_check_unusual_payload_types_go_to_cantools():
     tx = TxFrame(GEARBOX, "ActuatorPosition")
-    data = tx.encode({"SensorStatus": 1, "Position": -0.004})
+    data = tx.encode({"SensorStatus": 1, "Position": -0.004, "SupplyPressure": 9.5e5})
     for payload in (memoryview(data), list(data), None, 42, "abcd"):
         fast, slow = RxFrame(GEARBOX, "ActuatorPosition"), RxFrame(GEARBOX, "ActuatorPosition", fast=False)
         assert outcome(fast.check, payload) == outcome(slow.check, payload)

@@ -366,8 +366,8 @@ def test_safe_state_wrong_type(tmp_path, good_raw):
 def test_bus_load_over_limit():
     errs = problems(GOOD, ["bus.bitrate=250000"])
     (err,) = errs
-    assert err.startswith(f"{GOOD}: bus.busload_limit: bus load 88.") and "at 250000 bit/s exceeds the limit 70 %" in err
-    assert "ActuatorPosition 38.0 %" in err
+    assert err.startswith(f"{GOOD}: bus.busload_limit: bus load 96.4 %") and "at 250000 bit/s exceeds the limit 70 %" in err
+    assert "ActuatorPosition 46.0 %" in err
 
 
 def test_missing_cycle_time_needs_period_ms(tmp_path, good_raw):

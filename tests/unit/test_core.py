@@ -32,8 +32,9 @@ class Bench:
         self.sp = TxFrame(cfg.db, "GearRequest")
         self.truth = TxFrame(cfg.db, "SimTruthPressure")
 
-    def position(self, x_m, **kw):
-        return (self.pos.frame_id, self.pos.encode({"Position": x_m, "SensorStatus": 0}, **kw), False)
+    def position(self, x_m, supply_pa=9.5e5, **kw):
+        return (self.pos.frame_id, self.pos.encode({"Position": x_m, "SensorStatus": 0, "SupplyPressure": supply_pa},
+                                                   **kw), False)
 
     def setpoint(self, gear, enable=True):
         return (self.sp.frame_id, self.sp.encode({"Gear": gear, "Enable": 1 if enable else 0}), False)
@@ -304,7 +305,7 @@ def test_sensor_fault_frames_are_not_used_and_lead_to_safe(cfg):
     _, t = run(core, bench, 30, x=0.001)
     assert core.state is State.ACTIVE
     for k in range(15):
-        frame = (bench.pos.frame_id, bench.pos.encode({"Position": 0.005, "SensorStatus": 1}), False)
+        frame = (bench.pos.frame_id, bench.pos.encode({"Position": 0.005, "SensorStatus": 1, "SupplyPressure": 9.5e5}), False)
         core.step(t + k * DT, [frame] + ([bench.setpoint(1)] if k % 20 == 0 else []))
     assert core.position_m == pytest.approx(0.001)  # the faulty reading never used
     assert core.state is State.SAFE and core.state_changes[-1].reason == "sensor fault"
@@ -330,3 +331,71 @@ def _raw_gear(bench, raw):
     data[1] = (data[1] & 0xCF) | (raw << 4)  # Gear at bits 12-13
     data[0] = profile2_crc(bytes(data), bench.sp.data_id)
     return bytes(data)
+
+
+def _feed(core, bench, t, ticks, supply_pa, gear=1, enable=True):
+    for k in range(ticks):
+        frames = [bench.position(0.0, supply_pa=supply_pa)]
+        if k % 20 == 0:
+            frames.append(bench.setpoint(gear, enable))
+        core.step(t, frames)
+        t += DT
+    return t
+
+
+def test_measured_supply_reaches_the_observer_model(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    t = _feed(core, bench, 0.0, 200, 8.5e5)
+    assert core.supply_pa == pytest.approx(8.5e5)
+    assert core.observer.supply_pressure_pa == pytest.approx(8.5e5, abs=cfg.observer.params.supply_update_pa)
+    # both vented (safe state) at 8.5 bar: nothing to see in the pressures, but the model's constants moved
+    assert core.observer._c[8] == core.observer.supply_pressure_pa
+    # a config without the signal: the model keeps its fixed p_sup
+    bare = load_config(REPO / "configs" / "gearbox.yaml", ["frames.position.supply_signal=null",
+                                                           "frames.position.supply_min_kpa=null"])
+    core2 = make_core(bare)
+    _feed(core2, Bench(bare), 0.0, 200, 8.5e5)
+    assert math.isnan(core2.supply_pa) and core2.observer.supply_pressure_pa == bare.observer.params.p_sup
+
+
+def test_supply_low_goes_safe_after_the_configured_frames_and_needs_a_re_enable(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    n = cfg.frames.position.supply_low_periods
+    lo = cfg.frames.position.supply_min_kpa * 1e3
+    t = _feed(core, bench, 0.0, 30, 9.5e5, gear=2)
+    assert core.state is State.ACTIVE
+    t = _feed(core, bench, t, n - 1, lo - 1e4, gear=2)  # one frame short of the limit: still ACTIVE
+    assert core.state is State.ACTIVE
+    t = _feed(core, bench, t, 1, lo - 1e4, gear=2)
+    assert core.state is State.SAFE and core.state_changes[-1].reason == "supply low"
+    assert core.supply_low_count == n
+    # the supply returns, Enable still 1: stays SAFE until Enable is seen 0, then 1
+    t = _feed(core, bench, t, 40, 9.5e5, gear=2)
+    assert core.state is State.SAFE
+    t = _feed(core, bench, t, 21, 9.5e5, gear=2, enable=False)
+    t = _feed(core, bench, t, 21, 9.5e5, gear=2, enable=True)
+    assert core.state is State.ACTIVE
+    # low supply while READY (disabled) also goes SAFE, and the supply must be back to leave it
+    core2 = make_core(cfg)
+    t = _feed(core2, bench, 0.0, 30, lo - 1e4, gear=2, enable=False)
+    assert core2.state is State.SAFE and core2.state_changes[-1].reason == "supply low"
+    t = _feed(core2, bench, t, 21, lo - 1e4, gear=2, enable=True)
+    assert core2.state is State.SAFE
+
+
+def test_supply_config_errors(tmp_path):
+    import yaml
+    from hil_runtime.errors import ConfigError
+    raw = yaml.safe_load((REPO / "configs" / "gearbox.yaml").read_text())
+    raw["dbc"] = str(REPO / "dbc" / "gearbox.dbc")
+    raw["frames"]["position"]["supply_signal"] = "Supply"
+    p = tmp_path / "c.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError) as ei:
+        load_config(p)
+    assert "frames.position.supply_signal: signal 'Supply' is not in message ActuatorPosition" in str(ei.value)
+    raw["frames"]["position"].pop("supply_signal")
+    p.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError) as ei:
+        load_config(p)
+    assert "frames.position.supply_min_kpa: needs supply_signal" in str(ei.value)

@@ -22,7 +22,7 @@ def db():
 # name: (id, dlc, sender, receiver, cycle ms, E2E data id or None)
 MESSAGES = {
     "ValveCommand": (0x0A0, 2, "HIL", "ECU", 1, 0x0A),
-    "ActuatorPosition": (0x0B0, 4, "ECU", "HIL", 1, 0x0B),
+    "ActuatorPosition": (0x0B0, 6, "ECU", "HIL", 1, 0x0B),
     "GearRequest": (0x100, 2, "BENCH", "HIL", 20, 0x10),
     "RuntimeStatus": (0x300, 8, "HIL", "BENCH", 10, None),
     "ObserverEstimate": (0x310, 8, "HIL", "BENCH", 10, None),
@@ -35,7 +35,8 @@ E2E = [("CRC", 0, 8, False, 1, 0, 255, None), ("Counter", 8, 4, False, 1, 0, 15,
 SIGNALS = {
     "ValveCommand": E2E + [("Solenoid1", 12, 1, False, 1, 0, 1, None), ("Solenoid2", 13, 1, False, 1, 0, 1, None)],
     "ActuatorPosition": E2E
-    + [("SensorStatus", 12, 2, False, 1, 0, 1, None), ("Position", 16, 16, True, 0.001, -30, 30, "mm")],
+    + [("SensorStatus", 12, 2, False, 1, 0, 1, None), ("Position", 16, 16, True, 0.001, -30, 30, "mm"),
+       ("SupplyPressure", 32, 16, False, 0.1, 0, 2000, "kPa")],
     "GearRequest": E2E + [("Gear", 12, 2, False, 1, 0, 2, None), ("Enable", 14, 1, False, 1, 0, 1, None)],
     "RuntimeStatus": [
         ("State", 0, 3, False, 1, 0, 4, None),
@@ -161,6 +162,6 @@ def test_cantools_cli_decodes_candump_log():
         timeout=120,
         check=True,
     ).stdout
-    for needle in ("ActuatorPosition(", "Position: 12.3 mm", "SensorStatus: Ok", "ValveCommand(",
+    for needle in ("ActuatorPosition(", "Position: 12.3 mm", "SensorStatus: Ok", "SupplyPressure: 950.0 kPa", "ValveCommand(",
                    "Solenoid1: Supply", "Solenoid2: Vent", "RuntimeStatus(", "State: ACTIVE"):
         assert needle in out, needle

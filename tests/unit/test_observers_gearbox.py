@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -308,55 +309,63 @@ def test_fast_ekf_matches_filterpy(dt, pos_delay):
     assert a.estimate.pressures_pa[0] == a.x[0] and a.estimate.position_m == a.x[4]
 
 
-@pytest.mark.parametrize("pos_delay", [5e-4, 0.0])
 @pytest.mark.parametrize("dt", [1e-4, 1e-3])
-def test_fast_ekf_matches_filterpy_with_supply_state(dt, pos_delay):
-    # psup_std > 0: p_sup is a 7th state (random walk), the seed's six states stay the first six
-    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, pos_delay_s=pos_delay,
-                              psup_std=1e5, sigma_psup=2e4)
+def test_fast_ekf_matches_filterpy_with_measured_supply(dt):
+    # a measured supply that drops by 10 % mid-run (noisy, quantised readings): both filters
+    # move their model to it at the same steps and stay matched
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0)
     n = int(0.6 / dt)
     us, zs, _ = simulate(p, dt, n, every=max(1, int(round(1e-3 / dt))), seg_s=0.05)
+    rng = np.random.default_rng(3)
+    true_ps = np.where(np.arange(n) * dt < 0.3, p.p_sup, 0.9 * p.p_sup)
+    readings = np.round((true_ps + 1e3 * rng.standard_normal(n)) / 500.0) * 500.0
     a, b = GearboxEKF(p, dt), GearboxFilterpyEKF(p, dt)
-    a.reset(zs[0])
-    b.reset(zs[0])
-    assert a.x.shape == (7,) and a.P.shape == (7, 7) and b.x.shape == (7,)
-    assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P) and a.x[6] == p.p_sup
-    floor_x = np.array([1.0, 1.0, 1e-9, 1e-9, 1e-9, 1e-9, 1.0])
+    for ob in (a, b):
+        ob.set_supply_pa(readings[0])
+        ob.reset(zs[0])
+    floor_x = np.array([1.0, 1.0, 1e-9, 1e-9, 1e-9, 1e-9])
     worst_x = worst_p = 0.0
-    moved = False
     for k in range(n):
-        a.step(us[k], zs[k], dt)
-        b.step(us[k], zs[k], dt)
+        for ob in (a, b):
+            if zs[k] is not None:
+                ob.set_supply_pa(readings[k])
+            ob.step(us[k], zs[k], dt)
         worst_x = max(worst_x, _rel(a.x, b.x, floor_x))
         d = np.sqrt(np.diag(b.P))
         worst_p = max(worst_p, float(np.max(np.abs(a.P - b.P) / np.outer(d, d))))
-        worst_p = max(worst_p, _rel(np.diag(a.P), np.diag(b.P), 1e-300))
-        moved = moved or abs(a.x[6] - p.p_sup) > 1e3
     assert worst_x <= 1e-9
     assert worst_p <= 1e-9
-    assert np.allclose(a.cc, b.cc, rtol=1e-9, atol=0.0)
-    assert moved  # the supply state is really estimated (position updates reach it)
-    assert a.supply_pressure_pa == a.x[6] and b.supply_pressure_pa == pytest.approx(a.x[6], rel=1e-9)
+    assert a.supply_updates == b.supply_updates >= 1
+    assert a.supply_pressure_pa == b.supply_pressure_pa
+    assert abs(a.supply_pressure_pa - 0.9 * p.p_sup) <= p.supply_update_pa + 1e3
+    assert a._c == gm.model_constants(dataclasses.replace(p, p_sup=a.supply_pressure_pa))
 
 
-def test_supply_transition_jacobian_matches_finite_differences():
+def test_measured_supply_filter_ignores_noise_and_implausible_readings():
     p = GearboxObserverParams()
     c = gm.model_constants(p)
     assert gm.supply_constants(c, 1.1e6) == gm.model_constants(dataclasses.replace(p, p_sup=1.1e6))
-    for st, u in (([3e5, 9e5, 0.0, 0.0, -0.012, 0.0], (1.0, 1.0)), ([6e5, 5e5, 0.0, 0.0, -0.005, 0.3], (1.0, 0.0))):
-        x = np.array(st)
-        v1, v2 = gm.volumes(p, x[4])
-        x[2], x[3] = x[0] * v1 / (287.0 * 293.15), x[1] * v2 / (287.0 * 293.15)
-        cc = gm.control_rest_state(p, x[4])
-        F, _ = gm.supply_transition_jacobian(c, np.append(x, p.p_sup), cc, u[0], u[1], 1e-4, np.empty(36),
-                                             np.zeros((7, 7)), np.empty((3, 7, 7)))
-        ref = gm.transition_jacobian(p, x, u, 1e-4, cc)
-        assert np.array_equal(F[:6, :6], ref) and F[6, 6] == 1.0 and not F[6, :6].any()
-        d = 100.0
-        hi = gm.propagate(dataclasses.replace(p, p_sup=p.p_sup + d), x, u, 1e-4, cc.copy())
-        lo = gm.propagate(dataclasses.replace(p, p_sup=p.p_sup - d), x, u, 1e-4, cc.copy())
-        fd = (hi - lo) / (2 * d)
-        assert np.allclose(F[:4, 6], fd[:4], rtol=1e-3, atol=0.0)
+    ob = GearboxEKF(p, 1e-3)
+    ob.reset(0.0)
+    rng = np.random.default_rng(0)
+
+    def reading(ps):
+        ob.set_supply_pa(ps)
+        ob.step((0.0, 0.0), 0.0, 1e-3)
+
+    for _ in range(2000):  # 1 kPa noise around the nominal supply, 2 s at 1 kHz: no model rebuild
+        reading(p.p_sup + 1e3 * rng.standard_normal())
+    assert ob.supply_updates == 0 and ob.supply_pressure_pa == p.p_sup
+    for bad in (math.nan, math.inf, -1.0, 0.0, 1.0e5, 5e6):  # not a supply pressure: ignored
+        reading(bad)
+    assert ob.supply_updates == 0 and ob.supply_pressure_pa == p.p_sup
+    for _ in range(200):  # a real step to 8 bar, 0.2 s = 10 time constants: followed
+        reading(8.0e5)
+    # each rebuild moves the model by more than the tolerance, monotonically towards 8 bar
+    assert 1 <= ob.supply_updates <= (p.p_sup - 8.0e5) / p.supply_update_pa
+    assert abs(ob.supply_pressure_pa - 8.0e5) <= p.supply_update_pa
+    assert ob._c == gm.model_constants(dataclasses.replace(p, p_sup=ob.supply_pressure_pa))
+    assert ob._bounds[8] == 1.2 * ob.supply_pressure_pa
 
 
 @pytest.mark.parametrize("dt", [1e-4, 3e-4, 1e-3])
@@ -384,7 +393,8 @@ def test_fast_predict_is_the_model_functions(dt):
 
 
 def test_ekf_converges_from_wrong_pressures():
-    p = GearboxObserverParams()
+    # the filter itself, without the release inflation (tested below): on data from its own model
+    p = GearboxObserverParams(release_p_std=0.0)
     dt = 1e-3
     start = _state(p, 6e5, 3e5, 293.15, 293.15, -0.006, 0.0)
     us, zs, xs = simulate(p, dt, 1500, start=start, seg_s=0.1)
@@ -402,7 +412,7 @@ def test_ekf_converges_from_wrong_pressures():
 
 
 def test_kf_agrees_with_ekf_at_10us():
-    p = GearboxObserverParams()
+    p = GearboxObserverParams(release_p_std=0.0)  # the seed's KF has no release inflation: compare like with like
     dt = 1e-5
     n = 20000  # 0.2 s
     us, zs, xs = simulate(p, dt, n, every=100, seg_s=0.05, x0=-0.012)
@@ -516,3 +526,43 @@ def test_snippet_params_build_and_differ_from_plant_values():
     for name, plant in (("C_in", 1.0e-8), ("C_ex", 1.2e-8), ("m_MP", 1.5), ("m_FP", 0.25), ("V1_dead", 15e-6),
                         ("V2_dead", 15e-6), ("Vc_dead", 20e-6), ("C_feed", 1.0e-9)):
         assert abs(getattr(prm, name) / plant - 1.0) >= 0.1 - 1e-9, name
+
+
+def test_release_inflates_only_switched_chambers_and_keeps_correlations():
+    p = GearboxObserverParams(release_hold_samples=3, release_p_std=3e5)
+    ob = GearboxEKF(p, 1e-3)
+    ob.reset(0.0)
+    for _ in range(60):  # held in the detent, both valves unchanged for 60 ms > release_window_s
+        ob.step((1.0, 1.0), 0.0, 1e-3)
+    ob.step((1.0, 0.0), 0.0, 1e-3)  # valve 2 switches (vent), still held
+    for _ in range(3):
+        ob.step((1.0, 0.0), 0.0, 1e-3)
+    P0 = ob.P.copy()
+    assert ob.releases == 0
+    ob._release_check((1.0, 0.0), 2e-4, 1e-3, ob.P)  # 0.2 mm off the detent: released
+    P1 = ob.P
+    assert ob.releases == 1
+    assert math.sqrt(P1[1, 1]) == pytest.approx(3e5)  # chamber 2 (switched) raised to the floor
+    assert P1[0, 0] == P0[0, 0] and P1[2, 2] == P0[2, 2]  # chamber 1: its valve did not switch
+    f = 3e5 / math.sqrt(P0[1, 1])
+    assert P1[3, 3] == pytest.approx(P0[3, 3] * f * f)  # its mass scaled alike
+    corr = lambda P, i, j: P[i, j] / math.sqrt(P[i, i] * P[j, j])  # noqa: E731
+    for i, j in ((1, 3), (1, 4), (0, 1), (3, 5)):
+        assert corr(P1, i, j) == pytest.approx(corr(P0, i, j), rel=1e-12)
+    ob._release_check((1.0, 0.0), 3e-4, 1e-3, ob.P)  # not held any more: no second inflation
+    assert ob.releases == 1
+
+
+def test_release_off_and_no_hold_do_nothing():
+    p = GearboxObserverParams(release_p_std=0.0, release_hold_samples=2)
+    ob = GearboxEKF(p, 1e-3)
+    ob.reset(0.0)
+    for z in (0.0, 0.0, 0.0, 5e-4):
+        ob.step((1.0, 0.0), z, 1e-3)
+    assert ob.releases == 0
+    p = GearboxObserverParams(release_hold_samples=50)
+    ob = GearboxEKF(p, 1e-3)
+    ob.reset(0.0)
+    for z in (0.0,) * 10 + (5e-4,):  # 10 samples near the detent < 50: never counted as held
+        ob.step((1.0, 0.0), z, 1e-3)
+    assert ob.releases == 0

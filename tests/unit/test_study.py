@@ -73,8 +73,10 @@ def test_kf_and_ekf_agree_at_10us_where_the_linearization_is_good():
 
     The test is about the prediction, so it uses a tight process noise (sigma_acc 60 m/s^2,
     flow-proportional noise 1.0): a looser Q lets the measurement update mask part of the
-    KF's discretization error (the shipped, looser Q still gives 3.4 vs 9.6 kPa)."""
-    cfg = load_config(CONFIG, ["observer.params.sigma_acc=60.0", "observer.params.sigma_flow_rel=1.0"])
+    KF's discretization error (the shipped, looser Q still gives 3.4 vs 9.6 kPa); and without
+    the EKF's release inflation, which the seed's KF does not have."""
+    cfg = load_config(CONFIG, ["observer.params.sigma_acc=60.0", "observer.params.sigma_flow_rel=1.0",
+                               "observer.params.release_p_std=0.0"])
     rec = study.simulate_case(cfg, "H->N", seed=1, **SHORT)
     diff = {}
     for dt in (1e-5, 1e-3):
@@ -120,7 +122,8 @@ def test_observer_gets_z_only_when_a_sample_arrived(cfg):
 
 def test_robustness_rows_and_acceptance(cfg):
     rows = [r for r in study.robustness_variants(cfg) if r["name"] in
-            ("shipped control model", "C_in +10 %", "p_sup -20 %", "position every 5 ms", "quantisation 0.1 mm")]
+            ("shipped control model", "C_in +10 %", "true supply -20 % (measured)", "position every 5 ms",
+             "quantisation 0.1 mm")]
     assert len(rows) == 5
     rob = study.robustness_study(cfg, rows=rows, cases=("N->L",), progress=False, **SHORT)
     assert [r["name"] for r in rob["rows"]] == [r["name"] for r in rows]
@@ -170,3 +173,56 @@ def test_progress_bar_on_stderr():
     bar.close()
     lines = s.getvalue().splitlines()
     assert len(lines) == 4 and lines[-1].startswith("[" + "#" * 28 + "] 4/4")
+
+
+def test_supply_rows_move_the_true_supply_and_unmeasured_rows_stay_outside_the_acceptance(cfg):
+    rows = {r["name"]: r for r in study.robustness_variants(cfg, levels=(0.1,))}
+    meas = rows["true supply +10 % (measured)"]
+    assert meas["supply"] and "p_sup" not in meas["obs"]
+    assert meas["plant"]["p_sup"] == pytest.approx(cfg.plant.params.p_sup * 1.1)
+    assert rows["mixed signs ±10 % (C_in-, C_ex+, d_f+, mass+, V+, p_sup-)"]["plant"]["p_sup"] == \
+        pytest.approx(cfg.plant.params.p_sup * 0.9)
+    unmeas = rows["p_sup +10 % (not measured)"]
+    assert unmeas["supply"] is False and unmeas["group"] == "p_sup unmeasured"
+    assert unmeas["obs"]["p_sup"] == pytest.approx(cfg.plant.params.p_sup * 1.1)
+    # without the sensor (config without supply_signal) the p_sup rows are model errors again
+    bare = load_config(CONFIG, ["frames.position.supply_signal=null", "frames.position.supply_min_kpa=null"])
+    names = [r["name"] for r in study.robustness_variants(bare, levels=(0.1,))]
+    assert "p_sup +10 %" in names and not any("measured" in n for n in names)
+    fake = {"rows": [{"name": "p_sup +10 % (not measured)", "group": "p_sup unmeasured", "level": 0.1,
+                      "rmse_kpa": {"ekf": {"N->L": {"ch1": 90.0, "ch2": 95.0}}}},
+                     {"name": "shipped control model", "group": "baseline", "level": 0.0,
+                      "rmse_kpa": {"ekf": {"N->L": {"ch1": 5.0, "ch2": 7.0}}}}]}
+    acc = study.acceptance(fake, "ekf", 0.1)
+    assert acc["pass"] and acc["worst"]["rmse_kpa"] == 7.0
+
+
+def test_measured_supply_removes_a_supply_error_at_the_holds(cfg):
+    # the true supply 10 % above the model's p_sup: at every hold the chambers sit at the true
+    # supply, which position cannot reveal; the supply sensor can
+    rec = study.simulate_case(cfg, "N->L", seed=1, plant_changes={"p_sup": cfg.plant.params.p_sup * 1.1}, **SHORT)
+    assert rec.supply is not None and rec.supply.shape == rec.z.shape
+    assert np.mean(rec.supply) == pytest.approx(cfg.plant.params.p_sup * 1.1, abs=1e3)
+    cls, params = study.observer_params("ekf", cfg.observer.params)
+    blind = study.pressure_rmse_kpa(rec, study.run_observer(rec, cls, params, 1e-3))
+    seen = study.pressure_rmse_kpa(rec, study.run_observer(rec, cls, params, 1e-3, supply=True))
+    assert max(blind.values()) > 50.0
+    assert max(seen.values()) <= 20.0
+    with pytest.raises(ValueError, match="no supply-pressure readings"):
+        bare = study.Recording(**{**rec.__dict__, "supply": None})
+        study.run_observer(bare, cls, params, 1e-3, supply=True)
+
+
+def test_ekf_meets_the_20_kpa_target_in_every_cell_of_the_10_percent_sweep(cfg):
+    # issue 4's acceptance, on the full case windows: every parameter row at ±10 % (and the
+    # baselines), the default sensors (position + measured supply), the EKF at 1 ms
+    rows = [r for r in study.robustness_variants(cfg, levels=(0.1,))
+            if r["group"] not in ("sensor noise", "quantisation", "sample period")]
+    rob = study.robustness_study(cfg, rows=rows, levels=(0.1,), progress=False)
+    acc = study.acceptance(rob, "ekf", 0.1, 20.0)
+    n_cells = sum(len(r["rmse_kpa"]["ekf"]) * 2 for r in rob["rows"] if r["group"] != "p_sup unmeasured")
+    assert n_cells == 136  # 17 rows x 4 cases x 2 chambers
+    assert acc["pass"], acc["fails"]
+    # and without the sensor the supply error is what it was: the rows outside the acceptance
+    unmeasured = [r for r in rob["rows"] if r["group"] == "p_sup unmeasured"]
+    assert len(unmeasured) == 2 and all(max(c.values()) > 50.0 for r in unmeasured for c in r["rmse_kpa"]["ekf"].values())

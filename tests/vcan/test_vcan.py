@@ -167,9 +167,9 @@ def test_rejections_counted_by_reason_and_safe_after_silence(out_dir, procs):
 
         # --- phase A: sim-ecu streaming
         x = 0.0  # Neutral: a value a held actuator would report
-        cansend(pos_id, tx.encode({"Position": x, "SensorStatus": 0.0}, counter=0, corrupt_crc=True))
+        cansend(pos_id, tx.encode({"Position": x, "SensorStatus": 0.0, "SupplyPressure": 9.5e5}, counter=0, corrupt_crc=True))
         expect("bad CRC", crc=1)
-        cansend(pos_id, tx.encode({"Position": x, "SensorStatus": 0.0}, counter=0) + b"\x00")  # DLC 5, not 4
+        cansend(pos_id, tx.encode({"Position": x, "SensorStatus": 0.0, "SupplyPressure": 9.5e5}, counter=0) + b"\x00")  # DLC 7, not 6
         expect("wrong DLC", crc=1, length=1)
         n = flood()
         expect("unknown-id flood", crc=1, length=1, unknown=n)
@@ -181,17 +181,17 @@ def test_rejections_counted_by_reason_and_safe_after_silence(out_dir, procs):
         assert c is not None
         tm.mark(f"sim-ecu killed (last counter {c})")
         x = TAG_M
-        good = tx.encode({"Position": x, "SensorStatus": 0.0}, counter=(c + 1) % 16)
+        good = tx.encode({"Position": x, "SensorStatus": 0.0, "SupplyPressure": 9.5e5}, counter=(c + 1) % 16)
         cansend(pos_id, good)  # in sequence: accepted
         cansend(pos_id, good)  # the same counter again
         expect("repeated counter", crc=1, length=1, unknown=n, counter=1)
-        bad = bytearray(tx.encode({"Position": x, "SensorStatus": 0.0}, counter=(c + 2) % 16))
+        bad = bytearray(tx.encode({"Position": x, "SensorStatus": 0.0, "SupplyPressure": 9.5e5}, counter=(c + 2) % 16))
         bad[2:4] = (32767).to_bytes(2, "little", signed=True)  # 32.767 mm > the DBC's 30 mm
         bad[0] = profile2_crc(bad, tx.data_id)  # authentic: only the range is wrong
         cansend(pos_id, bytes(bad))
         expect("out-of-range position", crc=1, length=1, unknown=n, counter=1, range=1)
         # the out-of-range frame was in sequence, so c+3 continues it (else: a counter rejection)
-        cansend(pos_id, tx.encode({"Position": x, "SensorStatus": 0.0}, counter=(c + 3) % 16))
+        cansend(pos_id, tx.encode({"Position": x, "SensorStatus": 0.0, "SupplyPressure": 9.5e5}, counter=(c + 3) % 16))
         tm.mark("last valid position sent; silence")
         # still ACTIVE: the hand-over kept the position fresh (SAFE below is the silence's)
         assert mon.snapshot()["State"] == STATE["ACTIVE"], (mon.snapshot(), mon.states_seen)
@@ -265,7 +265,7 @@ def test_kernel_receive_filters(out_dir, procs, can_filters):
         new = [r for r in rx_registrations() if r not in before]
         n = flood()
         # sentinel behind the flood on the daemon's socket queue: once it is counted, so is the flood
-        cansend(tx.frame_id, tx.encode({"Position": 0.0, "SensorStatus": 0.0}, counter=0, corrupt_crc=True))
+        cansend(tx.frame_id, tx.encode({"Position": 0.0, "SensorStatus": 0.0, "SupplyPressure": 9.5e5}, counter=0, corrupt_crc=True))
         status = mon.wait_status(lambda s: s["RejectedCrc"] == 1, "the sentinel's CRC rejection", procs=procs)
         tm.mark("flood and sentinel counted")
         assert hil.stop() == 0, hil.tail()
