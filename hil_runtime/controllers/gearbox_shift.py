@@ -67,7 +67,7 @@ class GearboxShiftParams:
     area_ch1_m2: float = param(2.4e-3, unit="m^2", min_exclusive=True, min=0.0, doc="main piston area, chamber 1")
     area_ch2_m2: float = param(1.6e-3, unit="m^2", min_exclusive=True, min=0.0, doc="main piston area, chamber 2")
     area_fp_m2: float = param(1.4e-3, unit="m^2", min_exclusive=True, min=0.0, doc="floating piston area")
-    supply_pressure_pa: float = param(9.5e5, unit="Pa", min_exclusive=True, min=P_ATM, doc="supply pressure, absolute")
+    supply_pressure_pa: float = param(9.5e5, unit="Pa", min_exclusive=True, min=P_ATM, doc="supply pressure, absolute; the floating piston's force uses the measured one when the estimate carries it (Estimate.supply_pa)")
     mass_mp_kg: float = param(1.5, unit="kg", min_exclusive=True, min=0.0, doc="main piston moving mass")
     mass_fp_kg: float = param(0.25, unit="kg", min_exclusive=True, min=0.0, doc="floating piston mass")
     viscous_n_s_m: float = param(150.0, unit="N s/m", min=0.0, doc="viscous friction of the control model")
@@ -127,12 +127,14 @@ class GearboxShiftController(Controller):
         f = (float(estimate.pressures_pa[0]) * p.area_ch1_m2 - float(estimate.pressures_pa[1]) * p.area_ch2_m2
              - self._rod - p.viscous_n_s_m * v)
         m = p.mass_mp_kg
+        ps = estimate.supply_pa  # the measured supply the observer runs at (NaN: not measured)
+        f_fp = (ps - P_ATM) * p.area_fp_m2 if ps == ps else self._fp_force  # control chamber at supply
         if x > p.neutral_position_m:
-            f -= self._fp_force  # the floating piston rides on the main piston
+            f -= f_fp  # the floating piston rides on the main piston
             m += p.mass_fp_kg
         elif x > p.neutral_position_m - _CONTACT_BAND_M and f > 0.0:
             # at the FP shoulder, pushing up: the FP (on its shoulder) takes up to its force
-            f = f - self._fp_force if f > self._fp_force else 0.0
+            f = f - f_fp if f > f_fp else 0.0
         return f / m
 
     def _apply(self, pattern: tuple[float, float], out: np.ndarray) -> None:

@@ -30,12 +30,13 @@ import numpy as np
 class Estimate:
     """What every observer publishes. SI units. Updated in place (no per-tick allocation)."""
 
-    __slots__ = ("position_m", "velocity_m_s", "pressures_pa", "valid")
+    __slots__ = ("position_m", "velocity_m_s", "pressures_pa", "supply_pa", "valid")
 
     def __init__(self, n_chambers: int = 2) -> None:
         self.position_m = 0.0
         self.velocity_m_s = 0.0
         self.pressures_pa = np.zeros(n_chambers)
+        self.supply_pa = float("nan")  # measured supply pressure the estimate is based on (NaN: none)
         self.valid = False
 
 

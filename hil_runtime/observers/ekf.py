@@ -43,17 +43,22 @@ conductance errors; docs/observer-study.md).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import struct
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..params import param
 from ..physics import KAPPA_AIR, R_AIR
 from . import gearbox_model as gm
 from .base import Observer
 from .gearbox_model import GearboxModelParams
+
+log = logging.getLogger(__name__)
 
 _KR = KAPPA_AIR * R_AIR
 _INV_R = 1.0 / R_AIR
@@ -119,6 +124,11 @@ class GearboxObserverParams(GearboxModelParams):
     release_hold_samples: int = param(
         10, min=1, max=100000,
         doc="samples within release_sigmas of a hold point before the piston counts as held there")
+    jit: str = param(
+        "auto", choices=("auto", "on", "off"),
+        doc="GearboxEKF's step kernel: numba-compiled (pip install 'hil-runtime[jit]'; compiled or loaded "
+            "from numba's cache and warmed up when the observer is built) or pure Python; auto: numba "
+            "when installed")
     supply_tau_s: float = param(
         0.02, unit="s", min=0.0, max=10.0,
         doc="time constant of the low-pass on the measured supply pressure (in observer time); 20 ms takes "
@@ -241,6 +251,7 @@ class MeasuredSupply:
             self.params = dataclasses.replace(self.params, p_sup=f)
             self.supply_updates += 1
             self._supply_changed()
+        self.estimate.supply_pa = float(self.params.p_sup)  # what the model runs at, now measured
 
     def _supply_changed(self) -> None:
         """Hook: ``params.p_sup`` changed."""
@@ -353,6 +364,268 @@ def scalar_position_update(x: np.ndarray, P: np.ndarray, z: float, R: float, tau
     np.subtract(tmp, P, out=P)
 
 
+def _unpack6(a: np.ndarray) -> tuple:
+    return _S6.unpack_from(a)
+
+
+def _unpack3(a: np.ndarray) -> tuple:
+    return _S3.unpack_from(a)
+
+
+def _unpack36(a: np.ndarray) -> tuple:
+    return _S36.unpack_from(a)
+
+
+def _pack6(a: np.ndarray, v0: float, v1: float, v2: float, v3: float, v4: float, v5: float) -> None:
+    _S6.pack_into(a, 0, v0, v1, v2, v3, v4, v5)
+
+
+def _pack3(a: np.ndarray, v0: float, v1: float, v2: float) -> None:
+    _S3.pack_into(a, 0, v0, v1, v2)
+
+
+def _pack36(a: np.ndarray, values: tuple) -> None:
+    _S36.pack_into(a, 0, *values)
+
+
+def _fpft(F: np.ndarray, P: np.ndarray, tmp: np.ndarray) -> None:
+    """``P = F P F'`` in place (ndarray.dot with a positional out: the cheapest numpy call)."""
+    F.dot(P, tmp)
+    tmp.dot(F.T, P)
+
+
+_jacobian_floats = gm.jacobian_floats
+_clip_pm_bounds = gm._clip_pm_bounds
+_propagate_floats = gm.propagate_floats
+_matrix_power = gm.matrix_power
+
+
+def ekf_core(c: tuple, qrate: tuple, flow_rel: float, tau_model: float, bounds: tuple, r_var_s: float, tau_s: float,
+             x: np.ndarray, P: np.ndarray, cc: np.ndarray, A: np.ndarray, work: np.ndarray, tmp: np.ndarray,
+             u1: float, u2: float, dt: float, z: float, has_z: bool) -> None:
+    """One step of :class:`GearboxEKF` after the valve model: predict over ``dt`` (when > 0) with
+    the saturated openings ``u1``, ``u2``, then, when ``has_z``, the scalar position update with
+    ``z``, then the state bounds; ``x``, ``P``, ``cc`` in place.
+
+    Plain floats and preallocated arrays only, so that :mod:`._jit` can compile this very
+    function with numba (the struct/ndarray helpers below are swapped for loops there).
+    """
+    p1, p2, m1, m2, xp, v = _unpack6(x)
+    pc, mc, vc = _unpack3(cc)
+    if dt > 0.0:
+        # --- predict: F = (I + h J(x_k))^n, Q(x_k), x = propagate(x_k); P = F P F' + Q
+        n = math.ceil(dt / c[35] - 1e-9)  # gm.n_substeps
+        if n < 1:
+            n = 1
+        flows0 = _jacobian_floats(c, p1, p2, m1, m2, xp, v, pc, u1, u2, dt / n, 1.0, A)
+        md1, h1, md2, h2 = flows0
+        F = _matrix_power(A, n, work)
+        # Q (process_noise): diag(qrate) dt + the flow-proportional (p_i, m_i) blocks
+        q0, q1, q2, q3, q4, q5 = qrate
+        q0 *= dt
+        q1 *= dt
+        q2 *= dt
+        q3 *= dt
+        q4 *= dt
+        q5 *= dt
+        a = flow_rel
+        if a > 0.0:
+            cq = tau_model * dt
+            gp1 = a * _KR * h1 / (c[5] + c[2] * (xp - c[0]))  # gm.volumes
+            gmd1 = a * md1
+            gp2 = a * _KR * h2 / (c[6] + c[3] * (c[1] - xp))
+            gmd2 = a * md2
+            q0 += cq * gp1 * gp1
+            q02 = cq * gp1 * gmd1
+            q2 += cq * gmd1 * gmd1
+            q1 += cq * gp2 * gp2
+            q13 = cq * gp2 * gmd2
+            q3 += cq * gmd2 * gmd2
+        else:
+            q02 = q13 = 0.0
+        p1, p2, m1, m2, xp, v, pc, mc, vc = _propagate_floats(c, p1, p2, m1, m2, xp, v, pc, mc, vc,
+                                                               u1, u2, dt, flows0)
+        _pack3(cc, pc, mc, vc)
+        _fpft(F, P, tmp)  # P = F P F'
+        (p00, p01, p02, p03, p04, p05, p10, p11, p12, p13, p14, p15, p20, p21, p22, p23, p24, p25,
+         p30, p31, p32, p33, p34, p35, p40, p41, p42, p43, p44, p45, p50, p51, p52, p53, p54, p55) = \
+            _unpack36(P)
+        p00 += q0
+        p11 += q1
+        p22 += q2
+        p33 += q3
+        p44 += q4
+        p55 += q5
+        p02 += q02
+        p20 += q02
+        p13 += q13
+        p31 += q13
+    else:  # no time step: F = I, x unchanged (the caller added Q(dt) to P; not a real-time case)
+        (p00, p01, p02, p03, p04, p05, p10, p11, p12, p13, p14, p15, p20, p21, p22, p23, p24, p25,
+         p30, p31, p32, p33, p34, p35, p40, p41, p42, p43, p44, p45, p50, p51, p52, p53, p54, p55) = \
+            _unpack36(P)
+    if not has_z:
+        _pack36(P, (p00, p01, p02, p03, p04, p05,
+             p10, p11, p12, p13, p14, p15,
+             p20, p21, p22, p23, p24, p25,
+             p30, p31, p32, p33, p34, p35,
+             p40, p41, p42, p43, p44, p45,
+             p50, p51, p52, p53, p54, p55))
+    else:
+        # --- update with the scalar position z, H = [0 0 0 0 1 -tau]: Joseph form
+        # (scalar_position_update on floats; P symmetric: the upper triangle, mirrored)
+        tau = tau_s
+        r_var = r_var_s
+        if tau == 0.0:  # the same arithmetic without the (exactly vanishing) tau terms
+            # PH = P H' = P[:, 4] (column), S = H PH + R, K = PH / S
+            s = p44 + r_var
+            inv_s = 1.0 / s
+            k0 = p04 * inv_s
+            k1 = p14 * inv_s
+            k2 = p24 * inv_s
+            k3 = p34 * inv_s
+            k4 = p44 * inv_s
+            k5 = p54 * inv_s
+            y = z - xp
+            p1 += k0 * y
+            p2 += k1 * y
+            m1 += k2 * y
+            m2 += k3 * y
+            xp += k4 * y
+            v += k5 * y
+            # A = P - K (H P) with H P = P[4, :]; c = A H' - R K (column 4 of A only)
+            r4 = p44
+            r5 = p45  # (p45 is overwritten before p55 reads it)
+            c0 = (p04 - k0 * r4) - k0 * r_var
+            c1 = (p14 - k1 * r4) - k1 * r_var
+            c2 = (p24 - k2 * r4) - k2 * r_var
+            c3 = (p34 - k3 * r4) - k3 * r_var
+            c4 = (p44 - k4 * r4) - k4 * r_var
+            c5 = (p54 - k5 * r4) - k5 * r_var
+            # P = A - c K' (upper triangle, mirrored)
+            p00 = (p00 - k0 * p40) - c0 * k0
+            p01 = (p01 - k0 * p41) - c0 * k1
+            p02 = (p02 - k0 * p42) - c0 * k2
+            p03 = (p03 - k0 * p43) - c0 * k3
+            p04 = (p04 - k0 * p44) - c0 * k4
+            p05 = (p05 - k0 * p45) - c0 * k5
+            p11 = (p11 - k1 * p41) - c1 * k1
+            p12 = (p12 - k1 * p42) - c1 * k2
+            p13 = (p13 - k1 * p43) - c1 * k3
+            p14 = (p14 - k1 * p44) - c1 * k4
+            p15 = (p15 - k1 * p45) - c1 * k5
+            p22 = (p22 - k2 * p42) - c2 * k2
+            p23 = (p23 - k2 * p43) - c2 * k3
+            p24 = (p24 - k2 * p44) - c2 * k4
+            p25 = (p25 - k2 * p45) - c2 * k5
+            p33 = (p33 - k3 * p43) - c3 * k3
+            p34 = (p34 - k3 * p44) - c3 * k4
+            p35 = (p35 - k3 * p45) - c3 * k5
+            p44 = (p44 - k4 * p44) - c4 * k4
+            p45 = (p45 - k4 * p45) - c4 * k5
+            p55 = (p55 - k5 * r5) - c5 * k5
+        else:
+            # PH = P H' (column), S = H PH + R, K = PH / S
+            c0 = p04 - p05 * tau
+            c1 = p14 - p15 * tau
+            c2 = p24 - p25 * tau
+            c3 = p34 - p35 * tau
+            c4 = p44 - p45 * tau
+            c5 = p54 - p55 * tau
+            s = c4 - tau * c5 + r_var
+            inv_s = 1.0 / s
+            k0 = c0 * inv_s
+            k1 = c1 * inv_s
+            k2 = c2 * inv_s
+            k3 = c3 * inv_s
+            k4 = c4 * inv_s
+            k5 = c5 * inv_s
+            y = z - (xp - tau * v)
+            p1 += k0 * y
+            p2 += k1 * y
+            m1 += k2 * y
+            m2 += k3 * y
+            xp += k4 * y
+            v += k5 * y
+            # H P (row)
+            r0 = p40 - p50 * tau
+            r1 = p41 - p51 * tau
+            r2 = p42 - p52 * tau
+            r3 = p43 - p53 * tau
+            r4 = p44 - p54 * tau
+            r5 = p45 - p55 * tau
+            # A = P - K (H P); c = A H' - R K (columns 4, 5 of A only)
+            c0 = (p04 - k0 * r4) - (p05 - k0 * r5) * tau - k0 * r_var
+            c1 = (p14 - k1 * r4) - (p15 - k1 * r5) * tau - k1 * r_var
+            c2 = (p24 - k2 * r4) - (p25 - k2 * r5) * tau - k2 * r_var
+            c3 = (p34 - k3 * r4) - (p35 - k3 * r5) * tau - k3 * r_var
+            c4 = (p44 - k4 * r4) - (p45 - k4 * r5) * tau - k4 * r_var
+            c5 = (p54 - k5 * r4) - (p55 - k5 * r5) * tau - k5 * r_var
+            # P = A - c K' (upper triangle, mirrored)
+            p00 = (p00 - k0 * r0) - c0 * k0
+            p01 = (p01 - k0 * r1) - c0 * k1
+            p02 = (p02 - k0 * r2) - c0 * k2
+            p03 = (p03 - k0 * r3) - c0 * k3
+            p04 = (p04 - k0 * r4) - c0 * k4
+            p05 = (p05 - k0 * r5) - c0 * k5
+            p11 = (p11 - k1 * r1) - c1 * k1
+            p12 = (p12 - k1 * r2) - c1 * k2
+            p13 = (p13 - k1 * r3) - c1 * k3
+            p14 = (p14 - k1 * r4) - c1 * k4
+            p15 = (p15 - k1 * r5) - c1 * k5
+            p22 = (p22 - k2 * r2) - c2 * k2
+            p23 = (p23 - k2 * r3) - c2 * k3
+            p24 = (p24 - k2 * r4) - c2 * k4
+            p25 = (p25 - k2 * r5) - c2 * k5
+            p33 = (p33 - k3 * r3) - c3 * k3
+            p34 = (p34 - k3 * r4) - c3 * k4
+            p35 = (p35 - k3 * r5) - c3 * k5
+            p44 = (p44 - k4 * r4) - c4 * k4
+            p45 = (p45 - k4 * r5) - c4 * k5
+            p55 = (p55 - k5 * r5) - c5 * k5
+        _pack36(P, (p00, p01, p02, p03, p04, p05,
+             p01, p11, p12, p13, p14, p15,
+             p02, p12, p22, p23, p24, p25,
+             p03, p13, p23, p33, p34, p35,
+             p04, p14, p24, p34, p44, p45,
+             p05, p15, p25, p35, p45, p55))
+        # --- gm.bound_state
+        v_max, x_low, x_high, V1d, A1, V2d, A2, p_lo, p_hi, _r_tmax, _r_tmin = bounds
+        if not -v_max <= v <= v_max:
+            v = v_max if v > 0.0 else -v_max
+        if xp < x_low:
+            xp = x_low
+        elif xp > x_high:
+            xp = x_high
+        p1, m1 = _clip_pm_bounds(p1, m1, V1d + A1 * (xp - x_low), p_lo, p_hi)
+        p2, m2 = _clip_pm_bounds(p2, m2, V2d + A2 * (x_high - xp), p_lo, p_hi)
+    _pack6(x, p1, p2, m1, m2, xp, v)
+
+_JIT_NOTED: list[str] = []
+
+
+def select_kernel(mode: str) -> Any:
+    """The step kernel for ``jit`` mode ``mode``: :func:`ekf_core` or its numba build.
+
+    ``auto``: numba when importable (else pure Python, one log line); ``on``: numba or a
+    ConfigError saying how to install it; ``off``: pure Python.
+    """
+    if mode == "off":
+        return ekf_core
+    from . import _jit
+
+    try:
+        return _jit.build()["ekf_core"]
+    except ImportError as exc:
+        if mode == "on":
+            raise ConfigError(f"observer.params.jit: 'on' needs numba ({exc}); "
+                              "install it with: pip install 'hil-runtime[jit]'") from None
+        if not _JIT_NOTED:
+            _JIT_NOTED.append(str(exc))
+            log.info("numba not installed: the EKF runs its pure-Python kernel (pip install 'hil-runtime[jit]')")
+        return ekf_core
+
+
 class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
     """Fast hand-written EKF (same model and maths as :class:`GearboxFilterpyEKF`).
 
@@ -377,6 +650,7 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
         self._work = np.empty((3, 6, 6))  # matrix_power's buffers
         self._tmp = np.empty((6, 6))
         self._k = np.empty(6)  # scalar-update scratch (also what subclasses' extra updates use)
+        self._core = select_kernel(params.jit)  # ekf_core or its numba build (compiled and warmed up here)
         self.valves = gm.ValveDelay(2, params.valve_delay_on_s, params.valve_delay_off_s, dt_s,
                                      params.valve_ramp_s)
         self.reset(0.0)
@@ -426,229 +700,16 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
         elif u2 > 1.0:
             u2 = 1.0
         dt = float(dt_s)
-        p1, p2, m1, m2, xp, v = _S6.unpack_from(self.x)
-        pc, mc, vc = _S3.unpack_from(self.cc)
-        if dt > 0.0:
-            # --- predict: F = (I + h J(x_k))^n, Q(x_k), x = propagate(x_k); P = F P F' + Q
-            n = math.ceil(dt / c[35] - 1e-9)  # gm.n_substeps
-            if n < 1:
-                n = 1
-            A = self._A
-            flows0 = gm.jacobian_floats(c, p1, p2, m1, m2, xp, v, pc, u1, u2, dt / n, 1.0, A)
-            md1, h1, md2, h2 = flows0
-            F = gm.matrix_power(A, n, self._work)
-            # Q (process_noise): diag(qrate) dt + the flow-proportional (p_i, m_i) blocks
-            q0, q1, q2, q3, q4, q5 = self._qrate
-            q0 *= dt
-            q1 *= dt
-            q2 *= dt
-            q3 *= dt
-            q4 *= dt
-            q5 *= dt
-            a = self._flow_rel
-            if a > 0.0:
-                cq = self._tau_model * dt
-                gp1 = a * _KR * h1 / (c[5] + c[2] * (xp - c[0]))  # gm.volumes
-                gmd1 = a * md1
-                gp2 = a * _KR * h2 / (c[6] + c[3] * (c[1] - xp))
-                gmd2 = a * md2
-                q0 += cq * gp1 * gp1
-                q02 = cq * gp1 * gmd1
-                q2 += cq * gmd1 * gmd1
-                q1 += cq * gp2 * gp2
-                q13 = cq * gp2 * gmd2
-                q3 += cq * gmd2 * gmd2
-            else:
-                q02 = q13 = 0.0
-            p1, p2, m1, m2, xp, v, pc, mc, vc = gm.propagate_floats(c, p1, p2, m1, m2, xp, v, pc, mc, vc,
-                                                                   u1, u2, dt, flows0)
-            _S3.pack_into(self.cc, 0, pc, mc, vc)
-            tmp = self._tmp
-            F.dot(P, tmp)  # P = F P F' (ndarray.dot with a positional out: the cheapest call)
-            tmp.dot(F.T, P)
-            (p00, p01, p02, p03, p04, p05, p10, p11, p12, p13, p14, p15, p20, p21, p22, p23, p24, p25,
-             p30, p31, p32, p33, p34, p35, p40, p41, p42, p43, p44, p45, p50, p51, p52, p53, p54, p55) = \
-                _S36.unpack_from(P)
-            p00 += q0
-            p11 += q1
-            p22 += q2
-            p33 += q3
-            p44 += q4
-            p55 += q5
-            p02 += q02
-            p20 += q02
-            p13 += q13
-            p31 += q13
-        else:  # no time step: F = I, x unchanged, P += Q(dt) (not a real-time case)
+        if not dt > 0.0:  # no time step: P += Q(dt) here, the core skips the predict
             np.add(P, process_noise(self.params, self.x, (u1, u2), dt, np.array(self._qrate)), out=P)
-            (p00, p01, p02, p03, p04, p05, p10, p11, p12, p13, p14, p15, p20, p21, p22, p23, p24, p25,
-             p30, p31, p32, p33, p34, p35, p40, p41, p42, p43, p44, p45, p50, p51, p52, p53, p54, p55) = \
-                _S36.unpack_from(P)
-        if z is None:
-            _S36.pack_into(P, 0,
-                 p00, p01, p02, p03, p04, p05,
-                 p10, p11, p12, p13, p14, p15,
-                 p20, p21, p22, p23, p24, p25,
-                 p30, p31, p32, p33, p34, p35,
-                 p40, p41, p42, p43, p44, p45,
-                 p50, p51, p52, p53, p54, p55)
-        else:
-            # --- update with the scalar position z, H = [0 0 0 0 1 -tau]: Joseph form
-            # (scalar_position_update on floats; P symmetric: the upper triangle, mirrored)
-            z = float(z)
-            tau = self._tau
-            r_var = self.R
-            if tau == 0.0:  # the same arithmetic without the (exactly vanishing) tau terms
-                # PH = P H' = P[:, 4] (column), S = H PH + R, K = PH / S
-                s = p44 + r_var
-                inv_s = 1.0 / s
-                k0 = p04 * inv_s
-                k1 = p14 * inv_s
-                k2 = p24 * inv_s
-                k3 = p34 * inv_s
-                k4 = p44 * inv_s
-                k5 = p54 * inv_s
-                y = z - xp
-                p1 += k0 * y
-                p2 += k1 * y
-                m1 += k2 * y
-                m2 += k3 * y
-                xp += k4 * y
-                v += k5 * y
-                # A = P - K (H P) with H P = P[4, :]; c = A H' - R K (column 4 of A only)
-                r4 = p44
-                r5 = p45  # (p45 is overwritten before p55 reads it)
-                c0 = (p04 - k0 * r4) - k0 * r_var
-                c1 = (p14 - k1 * r4) - k1 * r_var
-                c2 = (p24 - k2 * r4) - k2 * r_var
-                c3 = (p34 - k3 * r4) - k3 * r_var
-                c4 = (p44 - k4 * r4) - k4 * r_var
-                c5 = (p54 - k5 * r4) - k5 * r_var
-                # P = A - c K' (upper triangle, mirrored)
-                p00 = (p00 - k0 * p40) - c0 * k0
-                p01 = (p01 - k0 * p41) - c0 * k1
-                p02 = (p02 - k0 * p42) - c0 * k2
-                p03 = (p03 - k0 * p43) - c0 * k3
-                p04 = (p04 - k0 * p44) - c0 * k4
-                p05 = (p05 - k0 * p45) - c0 * k5
-                p11 = (p11 - k1 * p41) - c1 * k1
-                p12 = (p12 - k1 * p42) - c1 * k2
-                p13 = (p13 - k1 * p43) - c1 * k3
-                p14 = (p14 - k1 * p44) - c1 * k4
-                p15 = (p15 - k1 * p45) - c1 * k5
-                p22 = (p22 - k2 * p42) - c2 * k2
-                p23 = (p23 - k2 * p43) - c2 * k3
-                p24 = (p24 - k2 * p44) - c2 * k4
-                p25 = (p25 - k2 * p45) - c2 * k5
-                p33 = (p33 - k3 * p43) - c3 * k3
-                p34 = (p34 - k3 * p44) - c3 * k4
-                p35 = (p35 - k3 * p45) - c3 * k5
-                p44 = (p44 - k4 * p44) - c4 * k4
-                p45 = (p45 - k4 * p45) - c4 * k5
-                p55 = (p55 - k5 * r5) - c5 * k5
-            else:
-                # PH = P H' (column), S = H PH + R, K = PH / S
-                c0 = p04 - p05 * tau
-                c1 = p14 - p15 * tau
-                c2 = p24 - p25 * tau
-                c3 = p34 - p35 * tau
-                c4 = p44 - p45 * tau
-                c5 = p54 - p55 * tau
-                s = c4 - tau * c5 + r_var
-                inv_s = 1.0 / s
-                k0 = c0 * inv_s
-                k1 = c1 * inv_s
-                k2 = c2 * inv_s
-                k3 = c3 * inv_s
-                k4 = c4 * inv_s
-                k5 = c5 * inv_s
-                y = z - (xp - tau * v)
-                p1 += k0 * y
-                p2 += k1 * y
-                m1 += k2 * y
-                m2 += k3 * y
-                xp += k4 * y
-                v += k5 * y
-                # H P (row)
-                r0 = p40 - p50 * tau
-                r1 = p41 - p51 * tau
-                r2 = p42 - p52 * tau
-                r3 = p43 - p53 * tau
-                r4 = p44 - p54 * tau
-                r5 = p45 - p55 * tau
-                # A = P - K (H P); c = A H' - R K (columns 4, 5 of A only)
-                c0 = (p04 - k0 * r4) - (p05 - k0 * r5) * tau - k0 * r_var
-                c1 = (p14 - k1 * r4) - (p15 - k1 * r5) * tau - k1 * r_var
-                c2 = (p24 - k2 * r4) - (p25 - k2 * r5) * tau - k2 * r_var
-                c3 = (p34 - k3 * r4) - (p35 - k3 * r5) * tau - k3 * r_var
-                c4 = (p44 - k4 * r4) - (p45 - k4 * r5) * tau - k4 * r_var
-                c5 = (p54 - k5 * r4) - (p55 - k5 * r5) * tau - k5 * r_var
-                # P = A - c K' (upper triangle, mirrored)
-                p00 = (p00 - k0 * r0) - c0 * k0
-                p01 = (p01 - k0 * r1) - c0 * k1
-                p02 = (p02 - k0 * r2) - c0 * k2
-                p03 = (p03 - k0 * r3) - c0 * k3
-                p04 = (p04 - k0 * r4) - c0 * k4
-                p05 = (p05 - k0 * r5) - c0 * k5
-                p11 = (p11 - k1 * r1) - c1 * k1
-                p12 = (p12 - k1 * r2) - c1 * k2
-                p13 = (p13 - k1 * r3) - c1 * k3
-                p14 = (p14 - k1 * r4) - c1 * k4
-                p15 = (p15 - k1 * r5) - c1 * k5
-                p22 = (p22 - k2 * r2) - c2 * k2
-                p23 = (p23 - k2 * r3) - c2 * k3
-                p24 = (p24 - k2 * r4) - c2 * k4
-                p25 = (p25 - k2 * r5) - c2 * k5
-                p33 = (p33 - k3 * r3) - c3 * k3
-                p34 = (p34 - k3 * r4) - c3 * k4
-                p35 = (p35 - k3 * r5) - c3 * k5
-                p44 = (p44 - k4 * r4) - c4 * k4
-                p45 = (p45 - k4 * r5) - c4 * k5
-                p55 = (p55 - k5 * r5) - c5 * k5
-            _S36.pack_into(P, 0,
-                 p00, p01, p02, p03, p04, p05,
-                 p01, p11, p12, p13, p14, p15,
-                 p02, p12, p22, p23, p24, p25,
-                 p03, p13, p23, p33, p34, p35,
-                 p04, p14, p24, p34, p44, p45,
-                 p05, p15, p25, p35, p45, p55)
-            # --- gm.bound_state
-            v_max, x_low, x_high, V1d, A1, V2d, A2, p_lo, p_hi, r_tmax, r_tmin = self._bounds
-            if not -v_max <= v <= v_max:
-                v = v_max if v > 0.0 else -v_max
-            if xp < x_low:
-                xp = x_low
-            elif xp > x_high:
-                xp = x_high
-            vol = V1d + A1 * (xp - x_low)
-            if p1 < p_lo:
-                p1 = p_lo
-            elif p1 > p_hi:
-                p1 = p_hi
-            q = p1 * vol / r_tmax
-            if not m1 >= q:
-                m1 = q
-            else:
-                q = p1 * vol / r_tmin
-                if m1 > q:
-                    m1 = q
-            vol = V2d + A2 * (x_high - xp)
-            if p2 < p_lo:
-                p2 = p_lo
-            elif p2 > p_hi:
-                p2 = p_hi
-            q = p2 * vol / r_tmax
-            if not m2 >= q:
-                m2 = q
-            else:
-                q = p2 * vol / r_tmin
-                if m2 > q:
-                    m2 = q
-        _S6.pack_into(self.x, 0, p1, p2, m1, m2, xp, v)
+        has_z = z is not None
+        self._core(c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau, self.x, P,
+                   self.cc, self._A, self._work, self._tmp, u1, u2, dt, float(z) if has_z else 0.0, has_z)
+        x = self.x
         est = self.estimate
-        est.position_m = xp
-        est.velocity_m_s = v
-        _S2.pack_into(est.pressures_pa, 0, p1, p2)
+        est.position_m = float(x[4])
+        est.velocity_m_s = float(x[5])
+        _S2.pack_into(est.pressures_pa, 0, x[0], x[1])
         est.valid = True
 
 
@@ -722,5 +783,5 @@ class GearboxFilterpyEKF(HoldRelease, MeasuredSupply, Observer):
         _fill_estimate(self.estimate, self.kf.x[:, 0])
 
 
-__all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "MeasuredSupply", "HoldRelease", "model_params",
+__all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "MeasuredSupply", "HoldRelease", "ekf_core", "select_kernel", "model_params",
            "q_rate_diag", "process_noise", "measurement_variance", "initial_covariance", "scalar_position_update"]

@@ -385,6 +385,11 @@ def _clip_pm(mp: GearboxModelParams, p: float, m: float, vol: float) -> tuple[fl
 
 _S6 = struct.Struct("6d")
 _S36 = struct.Struct("36d")
+
+
+def _pack36(out, values: tuple) -> None:
+    """Write 36 floats into a float64 buffer (the JIT build, :mod:`._jit`, swaps in a loop)."""
+    _S36.pack_into(out, 0, *values)
 _SQRT = math.sqrt
 _R_LAM = 1.0 - LAMINAR_RATIO
 _INV_R = 1.0 / R_AIR
@@ -600,13 +605,12 @@ def jacobian_floats(c: tuple, p1: float, p2: float, m1: float, m2: float, xp: fl
     else:
         a45 = a50 = a51 = 0.0
         a55 = d
-    _S36.pack_into(out, 0,
-                   a00, 0.0, a02, 0.0, a04, a05,
-                   0.0, a11, 0.0, a13, a14, a15,
-                   a20, 0.0, a22, 0.0, a24, 0.0,
-                   0.0, a31, 0.0, a33, a34, 0.0,
-                   0.0, 0.0, 0.0, 0.0, d, a45,
-                   a50, a51, 0.0, 0.0, 0.0, a55)
+    _pack36(out, (a00, 0.0, a02, 0.0, a04, a05,
+                  0.0, a11, 0.0, a13, a14, a15,
+                  a20, 0.0, a22, 0.0, a24, 0.0,
+                  0.0, a31, 0.0, a33, a34, 0.0,
+                  0.0, 0.0, 0.0, 0.0, d, a45,
+                  a50, a51, 0.0, 0.0, 0.0, a55))
     return md1, hf1, md2, hf2
 
 
@@ -660,10 +664,15 @@ def propagate_floats(c: tuple, p1: float, p2: float, m1: float, m2: float, xp: f
     # temperature of the next substep (computed anyway) replaces the two bound divisions
     t_lo = T_MIN_K * (1.0 + 1e-9)
     t_hi = T_MAX_K * (1.0 - 1e-9)
-    first = flows0 is not None
+    if flows0 is not None:  # (unpacked here, not in the loop: numba refines the Optional on this test)
+        f_md1, f_h1, f_md2, f_h2 = flows0
+        first = True
+    else:
+        f_md1 = f_h1 = f_md2 = f_h2 = 0.0
+        first = False
     for _ in range(n):
         if first:  # the chambers' flows at the start state, given (the Jacobian computed them)
-            md1, h1, md2, h2 = flows0
+            md1, h1, md2, h2 = f_md1, f_h1, f_md2, f_h2
             first = False
         else:
             # ---- chamber 1 flows (chamber_flows)

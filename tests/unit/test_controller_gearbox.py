@@ -199,3 +199,18 @@ def test_activation_far_from_the_target_starts_a_move_not_a_hold():
 def test_release_window_below_hold_window_is_rejected():
     with pytest.raises(ConfigError, match=r"release_window_m .* must be >= hold_window_m"):
         build(GearboxShiftParams, {"release_window_m": 1e-4, "hold_window_m": 4e-4}, "controller.params")
+
+
+def test_floating_piston_force_uses_the_measured_supply_when_the_estimate_has_it():
+    c = ctrl()
+    p = c.params
+    e = est(5.0, p1=8.0e5, p2=1.2e5)  # above Neutral: the FP (control chamber at supply) rides on the MP
+    a_param = c.acceleration(e)
+    e.supply_pa = 8.5e5  # the supply measured 1 bar below the configured one
+    a_meas = c.acceleration(e)
+    m = p.mass_mp_kg + p.mass_fp_kg
+    assert a_meas - a_param == pytest.approx((p.supply_pressure_pa - 8.5e5) * p.area_fp_m2 / m, rel=1e-9)
+    below = est(-5.0, p1=8.0e5, p2=1.2e5)  # below Neutral the FP sits on its shoulder: no effect
+    a0 = c.acceleration(below)
+    below.supply_pa = 8.5e5
+    assert c.acceleration(below) == a0

@@ -282,11 +282,18 @@ def _rel(a, b, floor):
     return float(np.max(np.abs(a - b) / np.maximum(np.abs(b), floor)))
 
 
+def _jit_param(mode):
+    if mode == "on":
+        pytest.importorskip("numba")
+    return mode
+
+
+@pytest.mark.parametrize("jit", ["off", "on"])  # the pure-Python kernel and its numba build
 @pytest.mark.parametrize("pos_delay", [5e-4, 0.0])  # the fast update has a tau = 0 branch (shipped config)
 @pytest.mark.parametrize("dt", [1e-4, 1e-3])
-def test_fast_ekf_matches_filterpy(dt, pos_delay):
+def test_fast_ekf_matches_filterpy(dt, pos_delay, jit):
     # every model/filter feature on: valve ramp, flow-proportional Q, delayed measurement
-    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, pos_delay_s=pos_delay)
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, pos_delay_s=pos_delay, jit=_jit_param(jit))
     n = int(0.6 / dt)
     us, zs, _ = simulate(p, dt, n, every=max(1, int(round(1e-3 / dt))), seg_s=0.05)
     a, b = GearboxEKF(p, dt), GearboxFilterpyEKF(p, dt)
@@ -309,11 +316,12 @@ def test_fast_ekf_matches_filterpy(dt, pos_delay):
     assert a.estimate.pressures_pa[0] == a.x[0] and a.estimate.position_m == a.x[4]
 
 
+@pytest.mark.parametrize("jit", ["off", "on"])
 @pytest.mark.parametrize("dt", [1e-4, 1e-3])
-def test_fast_ekf_matches_filterpy_with_measured_supply(dt):
+def test_fast_ekf_matches_filterpy_with_measured_supply(dt, jit):
     # a measured supply that drops by 10 % mid-run (noisy, quantised readings): both filters
     # move their model to it at the same steps and stay matched
-    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0)
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, jit=_jit_param(jit))
     n = int(0.6 / dt)
     us, zs, _ = simulate(p, dt, n, every=max(1, int(round(1e-3 / dt))), seg_s=0.05)
     rng = np.random.default_rng(3)
@@ -368,11 +376,13 @@ def test_measured_supply_filter_ignores_noise_and_implausible_readings():
     assert ob._bounds[8] == 1.2 * ob.supply_pressure_pa
 
 
+@pytest.mark.parametrize("jit", ["off", "on"])
 @pytest.mark.parametrize("dt", [1e-4, 3e-4, 1e-3])
-def test_fast_predict_is_the_model_functions(dt):
+def test_fast_predict_is_the_model_functions(dt, jit):
     # the fused float predict (Jacobian, flows, Q, propagation in one pass) is bit for bit
-    # propagate / transition_jacobian / process_noise, over every mode and a valve ramp
-    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0)
+    # propagate / transition_jacobian / process_noise, over every mode and a valve ramp; the
+    # numba build of the same kernels too (no fast-math: the same floats)
+    p = GearboxObserverParams(valve_ramp_s=2e-3, sigma_flow_rel=1.0, jit=_jit_param(jit))
     us, zs, xs = simulate(p, dt, int(0.8 / dt), seg_s=0.1)
     assert xs[:, 4].min() == p.x_low and xs[:, 4].max() == p.x_high and (xs[:, 4] == 0.0).any()
     ob = GearboxEKF(p, dt)
@@ -389,7 +399,12 @@ def test_fast_predict_is_the_model_functions(dt):
             Q = process_noise(p, x0, ue, dt, qrate)
             assert np.array_equal(ob.x, gm.propagate(p, x0, ue, dt, cc)), k
             assert np.array_equal(ob.cc, cc), k
-            assert np.allclose(ob.P, F @ p0 @ F.T + Q, rtol=1e-12, atol=0.0), k
+            ref = F @ p0 @ F.T + Q
+            if jit == "off":  # numpy's products, the same as the reference's
+                assert np.allclose(ob.P, ref, rtol=1e-12, atol=0.0), k
+            else:  # plain loops sum in another order: compare on the scale of each entry's sigmas
+                d = np.sqrt(np.diag(ref))
+                assert np.max(np.abs(ob.P - ref) / np.outer(d, d)) <= 1e-12, k
 
 
 def test_ekf_converges_from_wrong_pressures():
@@ -566,3 +581,44 @@ def test_release_off_and_no_hold_do_nothing():
     for z in (0.0,) * 10 + (5e-4,):  # 10 samples near the detent < 50: never counted as held
         ob.step((1.0, 0.0), z, 1e-3)
     assert ob.releases == 0
+
+
+def test_jit_kernels_are_the_python_kernels_bit_for_bit():
+    pytest.importorskip("numba")
+    from hil_runtime.observers import _jit
+    b = _jit.build()
+    p = GearboxObserverParams(valve_ramp_s=2e-3)
+    c = gm.model_constants(p)
+    rng = np.random.default_rng(5)
+    us, zs, xs = simulate(p, 1e-3, 600, seg_s=0.05)
+    cc = gm.control_rest_state(p, 0.0)
+    a_py, a_jit = np.zeros((6, 6)), np.zeros((6, 6))
+    for k in range(0, 600, 3):
+        x = xs[k]
+        u1, u2 = (float(v) for v in rng.uniform(0.0, 1.0, 2))
+        args = (c, *x[:6], cc[0], u1, u2, 1e-4, 1.0)
+        f_py = gm.jacobian_floats(*args, a_py)
+        f_jit = b["jacobian_floats"](*args, a_jit)
+        assert f_py == f_jit and np.array_equal(a_py, a_jit), k
+        pargs = (c, *x[:6], *cc, u1, u2, 1e-3)
+        assert gm.propagate_floats(*pargs) == b["propagate_floats"](*pargs), k
+        assert gm.propagate_floats(*pargs, f_py) == b["propagate_floats"](*pargs, f_py), k
+
+
+def test_jit_on_without_numba_is_a_clear_error_and_auto_falls_back(monkeypatch, caplog):
+    from hil_runtime.observers import _jit, ekf
+
+    def no_numba():
+        raise ImportError("No module named 'numba'")
+
+    monkeypatch.setattr(_jit, "build", no_numba)
+    monkeypatch.setattr(ekf, "_JIT_NOTED", [])
+    with pytest.raises(ConfigError, match=r"observer.params.jit: 'on' needs numba .*pip install 'hil-runtime\[jit\]'"):
+        GearboxEKF(GearboxObserverParams(jit="on"), 1e-3)
+    with caplog.at_level("INFO", logger="hil_runtime.observers.ekf"):
+        ob = GearboxEKF(GearboxObserverParams(jit="auto"), 1e-3)
+    assert ob._core is ekf.ekf_core
+    assert "numba not installed: the EKF runs its pure-Python kernel" in caplog.text
+    assert GearboxEKF(GearboxObserverParams(jit="off"), 1e-3)._core is ekf.ekf_core
+    with pytest.raises(ConfigError, match="jit"):
+        build(GearboxObserverParams, {"jit": "fast"}, "observer.params")

@@ -41,6 +41,9 @@ VM_SETS = {
     "frames.position.period_ms": "10",
     "plant.params.integration_step_s": "2.0e-4",
     "ecu.command_timeout_ms": "200",
+    # the VM's emulated CPU does not match numba's on-disk cache of the host, and compiling the
+    # EKF kernel under software emulation takes minutes: pure Python here (the JIT is tested on the host)
+    "observer.params.jit": "off",
 }
 
 

@@ -1,0 +1,27 @@
+"""Session set-up shared by the host tiers."""
+
+import os
+
+import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _jit_warm():
+    """Compile (or load) the EKF's numba kernel once, in this process, before any test.
+
+    The multi-process tests start daemons that build the kernel at start-up; with numba's
+    on-disk cache written here they load it in about a second instead of compiling it while a
+    test waits for their first frame. Without numba there is nothing to do; in the vcan VM
+    (``VCAN_REQUIRED``, set by tests/vcan/run_in_vm.sh) neither: its tests run the pure-Python
+    kernel, and compiling under the VM's software CPU would take minutes.
+    """
+    if os.environ.get("VCAN_REQUIRED"):
+        yield
+        return
+    try:
+        from hil_runtime.observers import _jit
+
+        _jit.build()
+    except ImportError:
+        pass
+    yield
