@@ -31,7 +31,10 @@ frames:
              supply_signal: SupplyPressure,  # measured supply (abs) in the same frame: the observer's model runs at it
              supply_min_kpa: 650.0,          # kPa abs (5.5 bar gauge): below it a shift cannot be trusted (truck AMTs
                                              #   typically need >= 6 bar gauge; no figure in seed 000) -> SAFE "supply low"
-             supply_low_periods: 5}          # 5 frames (5 ms) in a row, so one corrupt-but-valid reading does not trip
+             supply_low_periods: 5,          # 5 frames (5 ms) in a row, so one corrupt-but-valid reading does not trip
+             plausibility_limit_mm: 5.0,     # mm: measured vs estimated displacement over 50 ms, for 100 ms -> SAFE; healthy
+             plausibility_window_ms: 50.0,   #   closed-loop runs (seeds 1-6) stay <= 0.6 mm at 1 kHz, <= 1.1 mm at 100 Hz,
+             plausibility_persist_ms: 100.0} #   a stuck sensor / valve gives 10-250 mm; null turns it off (e.g. observer kf)
   command:  {message: ValveCommand}                                              # 1 ms (DBC): one command per control tick
   setpoint: {message: GearRequest, signal: Gear, enable_signal: Enable, timeout_periods: 10}  # 20 ms (DBC); stale after 200 ms
   # Monitoring (runtime -> bench) at 100 Hz: enough to watch a ~100 ms shift, cheap on the bus.
@@ -54,6 +57,29 @@ logging:
   frame_format: blf               # blf (compact, opens in CANalyzer / python-can) | asc (text)
   flush_interval_s: 1.0           # s; a stop or crash loses at most this much log
   signals: true                   # also write internal signals (estimates, commands, states) as CSV beside the frame log
+
+# Real-time process set-up of hil-runtime run and sim-ecu (hil_runtime/realtime.py), applied after start-up,
+# just before the loop. Off here so the test tiers run as ordinary processes; on a bench PC set enabled: true
+# (or --set realtime.enabled=true). Each setting the OS refuses is logged as one warning line with the fix,
+# and the program runs on without it; report.json says what was applied ("realtime"). Measured effect:
+# README "Measured" (hil-runtime bench loop runs without and with this section).
+realtime:
+  enabled: false                  # true on a bench PC
+  priority: 80                    # SCHED_FIFO of the daemon's loop thread (needs CAP_SYS_NICE or RLIMIT_RTPRIO >= 80,
+                                  #   e.g. systemd LimitRTPRIO=80); cyclictest's customary priority; 0 = SCHED_OTHER
+  ecu_priority: 79                # sim-ecu's loop, one below: on a shared core the daemon wins
+  fifo_threads: true              # the frame-log writer thread at priority - 1: preempted at SCHED_OTHER while holding
+                                  #   the GIL it stalled the loop (measured: README "Measured")
+  cpus: []                        # daemon CPU affinity, e.g. [1] with isolcpus=1 on the kernel command line; [] = any
+  ecu_cpus: []                    # sim-ecu CPU affinity; [] = any
+  mlockall: true                  # no page of the process is paged out (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK: the
+                                  #   daemon locks ~0.5 GB here, sim-ecu ~0.2 GB)
+  gc_freeze: true                 # gc.freeze() of the start-up heap, automatic GC off in the loop ...
+  gc_threshold: 700               # ... gc.collect(0) in idle time once 700 young objects wait (CPython's own threshold)
+  gc_budget_us: 300.0             # us; ... and only with >= 300 us left before the next wake-up
+  timer_slack_ns: 1               # ns; prctl(PR_SET_TIMERSLACK): sleeps end on time (kernel default 50 us; RT threads
+                                  #   have none anyway)
+  switch_interval_us: null        # us; GIL switch interval, null = Python's 5000 us (200 us made no measurable difference)
 
 # Observer section for the gearbox rig (hil_runtime.observers.ekf:GearboxEKF).
 # Units are SI (the params schema converts nothing). Control-model values are
@@ -138,7 +164,7 @@ observer:
     release_hold_samples: 10   # samples near a hold point before the piston counts as held there
     # --- step kernel: numba-compiled when installed (pip install 'hil-runtime[jit]'), else pure Python;
     #     the same source and results (docs/observer-study.md; benchmarks/bench_ekf.py for the speed)
-    jit: auto                  # auto | on (fail without numba) | off
+    jit: auto                  # auto | numba (fail without it) | python
     # --- measured supply pressure (frames.position.supply_signal): the model runs at it. A p_sup filter
     #     state was tried for issue 4 and removed: it absorbed the C_in/C_ex fill-rate errors (N->L / N->H
     #     went from 7-8 to 180-190 kPa, docs/observer-study.md)

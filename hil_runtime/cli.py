@@ -1,4 +1,4 @@
-"""``hil-runtime``: run | sil | demo | supervise.
+"""``hil-runtime``: run | sil | demo | supervise | check | study | bench.
 
 Every command that takes a config also takes repeated ``--set dotted.key=value``.
 A bad config, scenario or argument prints one clear message per problem (file,
@@ -119,7 +119,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     stop = StopFlag()
     stop.install()
     try:
-        run_daemon(config, out, duration_s=args.duration, stop=stop, scenario_name=args.scenario_name)
+        run_daemon(config, out, duration_s=args.duration, stop=stop, scenario_name=args.scenario_name,
+                   overrides=args.overrides)  # SIGHUP reloads the config with the same --set overrides
     except BusError as exc:
         print(f"hil-runtime: {exc}", file=sys.stderr)
         return 1
@@ -144,11 +145,15 @@ def _cmd_supervise(args: argparse.Namespace) -> int:
         print(f"hil-runtime: {exc}", file=sys.stderr)
         return 1
     rk = RateKeeper(min(0.005, sup.period_s / 4.0))  # steps start within 5 ms; cheap in a slow VM
+    done = False
     try:
         while not stop:
             rk.wait()
             t = rk.last_wakeup_s - rk.start_s
-            if t > scenario.end_s:
+            if t > scenario.end_s and not done:
+                done = True
+                print("scenario done", flush=True)
+            if t > scenario.end_s + args.linger:
                 break
             for fid, data in sup.step(t):
                 try:
@@ -157,6 +162,100 @@ def _cmd_supervise(args: argparse.Namespace) -> int:
                     logging.getLogger("hil_runtime.supervise").warning("send failed: %s", exc)
     finally:
         bus.shutdown()
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    """Offline validation: config, DBC, plugin signals and params, safe state, bus load, scenario.
+
+    Prints every problem (``error: <file>: <key>: <reason>``) and exits 2, or a summary and 0.
+    Nothing is opened but the files: no bus, no log directory.
+    """
+    from .config import load_config
+    from .scenario import load_scenario, setpoint_choices
+
+    problems: list[str] = []
+    config = None
+    try:
+        config = load_config(args.config, args.overrides)
+    except ConfigError as exc:
+        problems += exc.problems
+    if config is not None:
+        # the plugins' own start-up checks (what run/sil/sim-ecu would hit first)
+        dt = 1.0 / config.loop.rate_hz
+        for plug in (config.observer, config.controller, config.plant):
+            if plug is None:
+                continue
+            try:
+                if plug.kind == "plant":
+                    import numpy as np
+
+                    plug.cls(plug.params, np.random.default_rng(config.ecu.seed))
+                else:
+                    plug.cls(plug.params, dt)
+            except Exception as exc:  # noqa: BLE001 - any refusal is a config problem to report
+                reason = " ".join(str(exc).split()) or type(exc).__name__
+                problems.append(f"{config.path}: {plug.kind}.params: {plug.kind} {plug.type!r} refuses these params: {reason}")
+        if args.scenario:
+            sp = config.frames.setpoint
+            try:
+                load_scenario(args.scenario, setpoint_choices(config.db, sp.message, sp.signal))
+            except ConfigError as exc:
+                problems += exc.problems
+    if problems:
+        for line in problems:
+            print(f"error: {line}", file=sys.stderr)
+        n = len(problems)
+        print(f"check: {args.config}: {n} problem{'s' * (n != 1)}", file=sys.stderr)
+        return 2
+
+    f = config.frames
+    lg = config.logging
+    db_names = sorted(m.name for m in config.db.messages)
+
+    def period(fr: Any) -> str:
+        text = f"every {fr.period_s * 1e3:g} ms"
+        timeout = getattr(fr, "timeout_periods", None)
+        return text + (f", stale after {fr.timeout_s * 1e3:g} ms" if timeout else "")
+
+    def plugin(p: Any, attr: str) -> str:
+        if p is None:
+            return "none (sim-ecu, sil and demo need a plant: section)"
+        sigs = getattr(p.cls, attr, ())
+        return f"{p.type} ({p.cls.__module__}:{p.cls.__name__}), {attr} {', '.join(sigs)}"
+
+    out = [f"{args.config}: OK", f"  rig         {config.rig}",
+           f"  dbc         {config.dbc_path}: {len(db_names)} messages ({', '.join(db_names)})",
+           f"  loop        {config.loop.rate_hz:g} Hz",
+           f"  position    {f.position.message}.{f.position.signal}, {period(f.position)}",
+           f"  command     {f.command.message} ({', '.join(config.command_signals)}), {period(f.command)}",
+           (f"  setpoint    {f.setpoint.message}.{f.setpoint.signal} (enable: {f.setpoint.enable_signal}), "
+            f"{period(f.setpoint)}"),
+           f"  status      {f.status.message}, {period(f.status)}",
+           f"  estimate    {f.estimate.message}, {period(f.estimate)}"]
+    if f.truth is not None and f.truth.messages:
+        out.append(f"  truth       {', '.join(f.truth.messages)} (recorded, never fed to control)")
+    out += [f"  observer    {plugin(config.observer, 'inputs')}",
+            f"  controller  {plugin(config.controller, 'outputs')}",
+            f"  plant       {plugin(config.plant, 'inputs')}",
+            f"  safe state  {', '.join(f'{k}={v:g}' for k, v in config.safe_state.items())}"]
+    table = config.busload
+    limit = config.bus.busload_limit
+    out.append("  " + table.format().replace("\n", "\n  "))
+    directions: dict[str, float] = {}
+    for r in table.rows:  # sender -> receivers, from the DBC
+        to = ",".join(sorted(config.db.get_message_by_name(r.message).receivers)) or "?"
+        directions[f"{r.sender} -> {to}"] = directions.get(f"{r.sender} -> {to}", 0.0) + r.load
+    out.append("  direction   " + ", ".join(f"{d} {v * 100:.2f} %" for d, v in directions.items()))
+    out.append(f"  bus load    {table.total * 100:.1f} % of the {limit * 100:g} % allowed (bus.busload_limit) "
+               f"at {config.bus.bitrate} bit/s: OK")
+    cap = f"files up to {lg.max_bytes / 2**20:g} MiB" if lg.max_bytes else "one file, no size cap"
+    keep = f", the newest {lg.max_files} kept" if (lg.max_bytes and lg.max_files) else ""
+    out.append(f"  logging     {lg.frame_format}{' + signals.csv' if lg.signals else ''} under {lg.dir}/, "
+               f"flushed every {lg.flush_interval_s:g} s, {cap}{keep}")
+    if args.scenario:
+        out.append(f"  scenario    {args.scenario}: OK")
+    print("\n".join(out))
     return 0
 
 
@@ -249,7 +348,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("supervise", help="play a scenario's setpoints on the bus (the bench supervisor node)")
     add_config_args(p)
     p.add_argument("--scenario", required=True, metavar="FILE")
+    p.add_argument("--linger", type=_non_negative, default=0.0, metavar="S",
+                   help="after the scenario's end print 'scenario done' and keep sending its last request "
+                        "for S seconds (so a test can stop the daemon while its setpoint is still fresh)")
     p.set_defaults(func=_cmd_supervise)
+
+    p = sub.add_parser("check", help="validate a config offline (schema, DBC, plugin signals and params, safe state, "
+                       "bus load at the bitrate); lists every problem, exit 2, or prints a summary")
+    add_config_args(p)
+    p.add_argument("--scenario", default=None, metavar="FILE", help="also validate this scenario against the config")
+    p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("study", help="observer study in virtual time: seed 000 Table 1 (observers) or the robustness sweep")
     p.add_argument("study", choices=("observers", "robustness"), help="observers: Table 1 + Fig. 7 plots; "
@@ -266,7 +374,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
+
+    p = sub.add_parser("bench", help="measure this PC: loop timing (with/without real-time set-up), EKF, SIL speed, "
+                       "bus load", description="Benchmarks: they measure and report, they do not pass or fail.")
+    from .bench import add_subcommands as _bench_subcommands
+
+    _bench_subcommands(p)  # loop | ekf | sil | busload (hil_runtime/bench.py)
     return ap
+
+
+def _non_negative(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not 0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be >= 0 and finite, got {text!r}")
+    return v
 
 
 def _positive(text: str) -> float:

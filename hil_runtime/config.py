@@ -18,6 +18,8 @@ from typing import Any
 import can
 import yaml
 
+from sim_ecu.faults import FaultSpec, check_faults  # the ecu section's fault schema
+
 from . import codec, registry
 from .busload import BusloadError, BusloadTable, check_busload
 from .errors import CodecError, ConfigError, PluginError
@@ -41,6 +43,19 @@ class BusConfig:
     busload_limit: float = param(0.7, min=0.0, min_exclusive=True, max=1.0, doc="fraction of the bitrate the configured traffic may use (worst-case stuffing)")
     receive_own_messages: bool = param(False, doc="receive the frames this node sends (python-can option)")
     can_filters: bool = param(True, doc="install receive filters for the ids this node consumes")
+    retry_initial_s: float = param(0.1, unit="s", min=0.0, min_exclusive=True, max=60.0,
+                                   doc="a lost bus is re-opened after this long; the wait doubles per failed attempt")
+    retry_max_s: float = param(5.0, unit="s", min=0.0, min_exclusive=True, max=600.0,
+                               doc="longest wait between re-open attempts; after the bus has stayed up this long "
+                                   "the wait starts again from retry_initial_s")
+    fail_ticks: int = param(10, min=1, max=100_000,
+                            doc="consecutive ticks with a failed send or receive (e.g. transmit buffer full) before "
+                                "the bus counts as lost; interface down and bus-off count at once")
+
+    def __post_init__(self) -> None:
+        if self.retry_max_s < self.retry_initial_s:
+            raise ValueError(f"retry_max_s ({self.retry_max_s:g} s) must be >= retry_initial_s "
+                             f"({self.retry_initial_s:g} s)")
 
 
 @dataclasses.dataclass
@@ -84,6 +99,15 @@ class PositionFrame(_Frame):
     supply_min_kpa: float | None = param(None, unit="kPa", min=0.0, doc="SAFE ('supply low') while the measured "
                                          "supply stays below this (absolute) for supply_low_periods frames; unset: no check")
     supply_low_periods: int = param(5, min=1, max=1000, doc="consecutive position frames below supply_min_kpa before SAFE")
+    plausibility_limit_mm: float | None = param(5.0, unit="mm", min=0.0, min_exclusive=True,
+                                                doc="SAFE ('position implausible') when the measured displacement over "
+                                                    "plausibility_window_ms differs from the observer's integrated "
+                                                    "velocity by more than this for plausibility_persist_ms (a stuck "
+                                                    "sensor or valve); unset: no check")
+    plausibility_window_ms: float = param(50.0, unit="ms", min=1.0, max=10_000.0,
+                                          doc="window of that displacement comparison")
+    plausibility_persist_ms: float = param(100.0, unit="ms", min=0.0, max=60_000.0,
+                                           doc="how long the mismatch must last before SAFE")
 
 
 @dataclasses.dataclass
@@ -98,6 +122,9 @@ class SetpointFrame(_Frame):
     signal: str = param(doc="setpoint signal in that message")
     enable_signal: str = param(doc="signal that enables closed-loop control (1) or holds the safe state (0); "
                                    "leaving SAFE needs it seen at 0, then 1 (re-enable)")
+    rearm_at_start: bool = param(False, doc="the first activation too needs the enable signal seen at 0, then 1: "
+                                            "a restarted daemon (systemd Restart=) never acts on a request meant for "
+                                            "its predecessor; the shipped systemd unit sets it")
     timeout_periods: int = param(10, min=1, max=1000, doc=_TIMEOUT_DOC)
     period_ms: float | None = param(None, unit="ms", min=0.0, min_exclusive=True, doc=_PERIOD_DOC)
 
@@ -149,6 +176,8 @@ class EcuConfig:
     command_timeout_ms: float = param(20.0, unit="ms", min=0.0, min_exclusive=True, max=10_000.0, doc="sim-ecu vents both chambers when no valid command arrives for this long")
     seed: int = param(1, min=0, doc="RNG seed of the plant (sensor noise)")
     start_position_mm: float = param(0.0, unit="mm", doc="main piston position at start")
+    faults: list[FaultSpec] = param(default_factory=list, doc="faults sim-ecu injects, each {kind, start_s, duration_s, "
+                                    "...} (README: Fault injection; keys in ecu.faults[] below)")
 
     @property
     def command_timeout_s(self) -> float:
@@ -165,6 +194,31 @@ class LoggingConfig:
     frame_format: str = param("blf", choices=("blf", "asc"), doc="frame log format (python-can writer)")
     flush_interval_s: float = param(1.0, unit="s", min=0.0, min_exclusive=True, max=60.0, doc="a stop or crash loses at most this much log")
     signals: bool = param(True, doc="also write internal signals (CSV) beside the frame log")
+    max_bytes: int | None = param(100 * 2**20, unit="B", min=65536, doc="size cap per log file: at this size the file is "
+                                  "closed (complete) and frames.0001.blf, frames.0002.blf, ... (signals.0001.csv, ...) "
+                                  "follow; null: one file, no cap")
+    max_files: int | None = param(20, min=1, doc="keep only the newest this many files of each log (frames, signals); "
+                                  "older ones are deleted; null: keep all")
+    retry_interval_s: float = param(5.0, unit="s", min=0.0, min_exclusive=True, max=3600.0, doc="after a write failure "
+                                    "(disk full, read-only, removed) the log is degraded; a new file is tried this often")
+
+
+@dataclasses.dataclass
+class RealtimeConfig:
+    """Process set-up of the real-time programs (:mod:`hil_runtime.realtime`); each refused item is logged and skipped."""
+
+    enabled: bool = param(False, doc="apply the settings below at start-up of hil-runtime run and sim-ecu (a setting the OS refuses is logged, and the program runs on without it)")
+    priority: int = param(80, min=0, max=99, doc="SCHED_FIFO priority of the daemon's loop thread; 0: stay SCHED_OTHER")
+    ecu_priority: int = param(79, min=0, max=99, doc="SCHED_FIFO priority of sim-ecu's loop thread; 0: stay SCHED_OTHER")
+    fifo_threads: bool = param(True, doc="also SCHED_FIFO, one priority below, for the process's other Python threads (the frame-log writer): a preempted SCHED_OTHER thread holding the GIL stalls the loop")
+    cpus: list[int] = param(default_factory=list, min=0, doc="CPU affinity of the daemon's loop thread; []: any CPU")
+    ecu_cpus: list[int] = param(default_factory=list, min=0, doc="CPU affinity of sim-ecu's loop thread; []: any CPU")
+    mlockall: bool = param(True, doc="mlockall(MCL_CURRENT | MCL_FUTURE): no page of the process is paged out")
+    gc_freeze: bool = param(True, doc="gc.freeze() after start-up and automatic GC off; young generations collected in the loop's idle time")
+    gc_threshold: int = param(700, min=1, doc="idle-time gc.collect(0) once this many young objects wait (CPython's own gen-0 threshold)")
+    gc_budget_us: float = param(300.0, unit="us", min=0.0, doc="... and only with at least this much time left before the next wake-up")
+    timer_slack_ns: int | None = param(1, unit="ns", min=1, doc="prctl(PR_SET_TIMERSLACK) of the loop thread (kernel default 50 us; ignored by the kernel under SCHED_FIFO); null: leave")
+    switch_interval_us: float | None = param(None, unit="us", min=1.0, doc="sys.setswitchinterval: the longest a thread waits for the GIL another thread holds (Python default 5000 us); null: leave")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -182,6 +236,7 @@ class TopConfig:
     plant: PluginSection | None = param(None, doc="plant plugin (sim-ecu and SIL only)")
     ecu: EcuConfig = param(default_factory=EcuConfig, doc="simulated actuator ECU")
     logging: LoggingConfig = param(default_factory=LoggingConfig, doc="frame and signal logs")
+    realtime: RealtimeConfig = param(default_factory=RealtimeConfig, doc="real-time process set-up (SCHED_FIFO, mlockall, affinity, GC, timer slack)")
 
 
 #: section name -> schema (order = report order)
@@ -196,7 +251,9 @@ SECTIONS: dict[str, type] = {
     "frames.truth": TruthFrames,
     "observer / controller / plant": PluginSection,
     "ecu": EcuConfig,
+    "ecu.faults[]": FaultSpec,
     "logging": LoggingConfig,
+    "realtime": RealtimeConfig,
 }
 
 PLUGIN_KINDS = ("observer", "controller", "plant")
@@ -231,6 +288,7 @@ class Config:
     logging: LoggingConfig
     busload: BusloadTable
     raw: dict[str, Any]
+    realtime: RealtimeConfig = dataclasses.field(default_factory=RealtimeConfig)
 
     @property
     def command_signals(self) -> tuple[str, ...]:
@@ -255,6 +313,9 @@ def apply_override(raw: dict[str, Any], override: str) -> None:
         value = yaml.safe_load(text) if text.strip() else None
     except yaml.YAMLError as exc:
         reason = " ".join(str(exc).split())
+        raise ConfigError(f"--set {override!r}: value is not a YAML scalar or flow value: {reason}") from None
+    except (ValueError, TypeError, OverflowError, RecursionError) as exc:  # a constructor's own error
+        reason = " ".join(str(exc).split()) or "nested too deeply"
         raise ConfigError(f"--set {override!r}: value is not a YAML scalar or flow value: {reason}") from None
     node: Any = raw
     for i, part in enumerate(parts[:-1]):
@@ -316,6 +377,10 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc)
         raise ConfigError(f"{file}: {where}not valid YAML: {' '.join(str(problem).split())}") from None
+    except RecursionError:
+        raise ConfigError(f"{file}: not valid YAML: nested too deeply") from None
+    except (ValueError, TypeError, OverflowError) as exc:  # a constructor's own error, e.g. an int of > 4300 digits
+        raise ConfigError(f"{file}: not valid YAML: {' '.join(str(exc).split())}") from None
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
@@ -366,6 +431,7 @@ def _validate(path: Path, raw: dict[str, Any]) -> Config:
         "loop": p.section(LoopConfig, raw.get("loop"), "loop"),
         "ecu": p.section(EcuConfig, raw.get("ecu"), "ecu"),
         "logging": p.section(LoggingConfig, raw.get("logging"), "logging"),
+        "realtime": p.section(RealtimeConfig, raw.get("realtime"), "realtime"),
     }
     frames = p.section(FramesConfig, raw["frames"], "frames") if "frames" in raw else None
 
@@ -377,12 +443,14 @@ def _validate(path: Path, raw: dict[str, Any]) -> Config:
         if not isinstance(dbc, str) or not dbc:
             p.add("dbc", f"expected a file path, got {dbc!r}")
         else:
-            dbc_path = Path(dbc) if Path(dbc).is_absolute() else (path.parent / dbc)
-            dbc_path = dbc_path.resolve()
             try:
+                dbc_path = Path(dbc) if Path(dbc).is_absolute() else (path.parent / dbc)
+                dbc_path = dbc_path.resolve()
                 db = codec.load_dbc(dbc_path)
             except CodecError as exc:
                 p.add("dbc", str(exc))
+            except (OSError, ValueError) as exc:  # a NUL byte, a name too long, ...
+                p.add("dbc", f"{dbc!r}: not a usable file path: {exc}")
 
     # -- frames against the DBC
     command_msg = None
@@ -418,6 +486,12 @@ def _validate(path: Path, raw: dict[str, Any]) -> Config:
                         f"{command_msg.name}; its signals: {', '.join(command_signals)}",
                     )
 
+    # -- ecu fault schedule against the plant's valves and supply
+    if sec["ecu"] is not None and sec["ecu"].faults:
+        plant = plugins.get("plant")
+        for line in check_faults(sec["ecu"].faults, plant.cls if plant is not None else None, command_signals):
+            p.add("", line)
+
     # -- safe state
     safe_state = None
     if "safe_state" in raw:
@@ -447,6 +521,7 @@ def _validate(path: Path, raw: dict[str, Any]) -> Config:
         logging=sec["logging"],
         busload=table,
         raw=raw,
+        realtime=sec["realtime"],
     )
 
 
@@ -649,4 +724,5 @@ __all__ = [
     "PluginSection",
     "EcuConfig",
     "LoggingConfig",
+    "RealtimeConfig",
 ]

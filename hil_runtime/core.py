@@ -107,6 +107,11 @@ class RuntimeCore:
         self._status_values: dict[str, float] = {}
         self._est_values: dict[str, float] = {}
         self.truth_sink = None  # callable(t_s, message_name, values) for validation recording
+        pos = frames.position
+        self.plausibility_window_s = pos.plausibility_window_ms * 1e-3
+        self.plausibility_limit_m = None if pos.plausibility_limit_mm is None else pos.plausibility_limit_mm * 1e-3
+        self.plausibility_persist_s = pos.plausibility_persist_ms * 1e-3
+        self._init_plausibility()
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -122,7 +127,7 @@ class RuntimeCore:
         self.sensor_fault = False
         self.setpoint = math.nan
         self.enable = False
-        self.rearm_needed = False
+        self.rearm_needed = bool(self.config.frames.setpoint.rearm_at_start)
         self.rx_ok = 0
         self.tx_count = 0
         self.stale_events = 0
@@ -132,6 +137,7 @@ class RuntimeCore:
         self.sp_fresh = False
         self.supply_pa = math.nan  # last measured supply pressure (NaN: none configured / none yet)
         self.supply_low_count = 0  # consecutive position frames with the supply below supply_min
+        self._restart_plausibility()
 
     def _goto(self, new: State, reason: str) -> None:
         if new is self.state:
@@ -200,6 +206,96 @@ class RuntimeCore:
         self._goto(State.FAULT, reason)
         self.observer_started = False  # restart from the next valid measurement
 
+    # ------------------------------------------------------------------ plausibility
+    #: Position plausibility (a stuck sensor or valve: the observer expects motion the
+    #: position does not show, or the reverse), from ``frames.position.plausibility_*``
+    #: (the class values are the defaults). Over each window of ``plausibility_window_s``
+    #: the measured displacement must match the observer's estimated velocity integrated
+    #: (trapezoid) over the same window to within ``plausibility_limit_m``. Judged on the
+    #: ticks with a measurement whose window has measurements on at least half its ticks;
+    #: a mismatch on every judged tick for ``plausibility_persist_s`` sends READY / ACTIVE
+    #: to SAFE ("position implausible: ..."). ``plausibility_limit_m = None`` switches it off.
+    #: The window is counted in executed ticks and the velocity integrated over the elapsed
+    #: time, so skipped (overrun) ticks widen the window instead of biasing the comparison.
+    #: Gearbox, closed-loop shifts, seeds 1-6: mismatch sustained for 0.1 s <= 0.6 mm at a
+    #: 1 kHz loop, <= 1.1 mm at 100 Hz; a stuck sensor or valve gives 10-250 mm.
+    plausibility_window_s = 0.05
+    plausibility_limit_m: float | None = 5e-3
+    plausibility_persist_s = 0.1
+
+    def _init_plausibility(self) -> None:
+        n = max(1, round(self.plausibility_window_s / self.dt_s))
+        self._pl_n = n
+        self._pl_z = [math.nan] * n  # ring by tick: measured position n ticks ago (NaN: none)
+        self._pl_int = [0.0] * n  # ... and the integrated estimated velocity then
+        self._pl_has = [0] * n  # ... and whether that tick had a measurement
+        self._pl_t = [0.0] * n  # ... and its time
+        self._pl_running = True
+        self._restart_plausibility()
+
+    def _restart_plausibility(self) -> None:
+        if not self._pl_running:
+            return
+        self._pl_running = False
+        for i in range(self._pl_n):
+            self._pl_z[i] = math.nan
+            self._pl_int[i] = 0.0
+            self._pl_has[i] = 0
+        self._pl_count = 0  # ticks with a measurement in the window
+        self._pl_sum = 0.0  # estimated velocity integrated since the restart, m
+        self._pl_v = math.nan  # last estimated velocity
+        self._pl_last_t = math.nan  # time of the last tick (the integration uses elapsed time: overruns)
+        self._pl_since = math.nan  # when the present mismatch began (NaN: none)
+        self.position_mismatch_m = 0.0  # last judged (measured - integrated) displacement
+        self._pl_moved = 0.0
+        self._pl_span = 0.0
+
+    def _position_implausible(self) -> bool:
+        """One tick of the plausibility check (see the class attributes); True: go SAFE."""
+        if self.plausibility_limit_m is None:
+            return False
+        if not self.observer_started or self.state not in (State.READY, State.ACTIVE):
+            self._restart_plausibility()
+            return False
+        self._pl_running = True
+        v = self.observer.estimate.velocity_m_s
+        t = self.t_s
+        if self._pl_v == self._pl_v:
+            self._pl_sum += 0.5 * (self._pl_v + v) * (t - self._pl_last_t)
+        self._pl_v = v
+        self._pl_last_t = t
+        i = self.tick % self._pl_n
+        self._pl_count -= self._pl_has[i]
+        z = self.z
+        if z is None:
+            self._pl_z[i] = math.nan
+            self._pl_has[i] = 0
+            return False
+        z0 = self._pl_z[i]
+        judged = z0 == z0 and 2 * self._pl_count >= self._pl_n
+        if judged:
+            self._pl_moved = z - z0
+            self._pl_span = t - self._pl_t[i]
+            self.position_mismatch_m = self._pl_moved - (self._pl_sum - self._pl_int[i])
+        self._pl_z[i] = z
+        self._pl_int[i] = self._pl_sum
+        self._pl_t[i] = t
+        self._pl_has[i] = 1
+        self._pl_count += 1
+        if not judged:
+            return False
+        if abs(self.position_mismatch_m) <= self.plausibility_limit_m:
+            self._pl_since = math.nan
+            return False
+        if self._pl_since != self._pl_since:
+            self._pl_since = t
+        return t - self._pl_since >= self.plausibility_persist_s - 1e-9
+
+    def _implausible_reason(self) -> str:
+        moved = self._pl_moved
+        return (f"position implausible: moved {moved * 1e3:+.1f} mm in {self._pl_span * 1e3:.0f} ms, "
+                f"the observer's velocity gives {(moved - self.position_mismatch_m) * 1e3:+.1f} mm")
+
     def control(self) -> None:
         """Freshness and state machine, then the controller or the safe output."""
         t = self.t_s
@@ -213,6 +309,7 @@ class RuntimeCore:
             self.stale_events += 1
         self.pos_fresh, self.sp_fresh = pos_fresh, sp_fresh
         supply_low = self.supply_low_count >= self.supply_low_periods
+        implausible = self._position_implausible()
         s = self.state
         if s is State.INIT:
             if self.observer_started:
@@ -222,11 +319,15 @@ class RuntimeCore:
                 self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
             elif supply_low:
                 self._goto(State.SAFE, "supply low")
+            elif implausible:
+                self._goto(State.SAFE, self._implausible_reason())
         elif s is State.ACTIVE:
             if not pos_fresh:
                 self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
             elif supply_low:
                 self._goto(State.SAFE, "supply low")
+            elif implausible:
+                self._goto(State.SAFE, self._implausible_reason())
             elif not sp_fresh:
                 self._goto(State.SAFE, "setpoint stale")
             elif not self.enable:
@@ -275,6 +376,16 @@ class RuntimeCore:
         self.tick += 1
         self.tx_count += len(out)
         return out
+
+    def bus_fault(self, reason: str) -> None:
+        """The shell lost the bus (interface down, sends failing, bus-off): SAFE now, safe output.
+
+        No I/O here: the shell owns the bus, re-opens it and keeps calling the stages. Leaving
+        SAFE then needs fresh inputs and a re-enable, as after any SAFE. FAULT stays FAULT.
+        """
+        if self.state is not State.FAULT:
+            self._goto(State.SAFE, f"bus fault: {reason}")
+        self.command[:] = self.safe_command
 
     def shutdown(self, reason: str) -> list[tuple[int, bytes]]:
         """Go to SAFE and return the frames that announce it: the safe command and a status frame.

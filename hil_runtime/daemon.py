@@ -5,23 +5,50 @@ the core's four stages (timed separately), send, record. A tick that overruns
 skips the deadlines it missed (counted, reported in the status frame), never
 bursts. SIGINT/SIGTERM: the safe command is sent, logs are flushed, the report
 is written, exit 0.
+
+Bench-grade lifecycle (README "Operating on a bench"):
+
+* systemd (``Type=notify``, :mod:`hil_runtime.sdnotify`): ``STATUS=`` on every state
+  change, bus event and reload (and at most once a second when the rejection counters
+  move); ``READY=1`` once the bus is up and the first valid position has arrived;
+  ``WATCHDOG=1`` from the loop every ``WATCHDOG_USEC``/2 while it keeps its deadlines;
+  ``STOPPING=1`` on the way out. Every state change is also logged.
+* Bus faults (:class:`~hil_runtime.rt.BusLink`): the core goes SAFE
+  (:meth:`~hil_runtime.core.RuntimeCore.bus_fault`), the loop keeps ticking with the
+  safe output, the bus is re-opened with exponential backoff; a recovered bus still
+  needs a re-enable before control resumes. A bus that cannot be opened at start-up is
+  a start failure (:class:`~hil_runtime.errors.BusError`, exit 1).
+* SIGHUP: the config is loaded again (``load_config(path, overrides)``) in a worker
+  thread and swapped in whole (observer, controller, core; the bus re-opened if its
+  settings changed) while the daemon is not ACTIVE; a request while ACTIVE waits until
+  it is. An invalid config is rejected with its problems logged and the old one stays.
+  A reloaded core starts in INIT and needs a re-enable to activate.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
+import math
+import os
+import signal
+import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import can
 
-from .core import RuntimeCore
+from .core import RuntimeCore, State, StateChange
+from .errors import ConfigError
 from .framelog import FrameLog
+from .realtime import apply_realtime
 from .recorder import Recorder, build_report
-from .rt import StopFlag, accepted_ids, drain, open_bus, own_echo_ids
+from .rt import BusLink, ReloadFlag, StopFlag, accepted_ids, own_echo_ids
 from .scheduler import RateKeeper
+from .sdnotify import Notifier, WatchdogGate
 from .sil import gear_names
 
 log = logging.getLogger("hil_runtime.daemon")
@@ -31,31 +58,42 @@ SIGNAL_COLUMNS = ("t_s", "state", "z_mm", "est_x_mm", "est_v_m_s", "est_p1_kpa",
 
 
 def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = None,
-               stop: StopFlag | None = None, scenario_name: str | None = None) -> dict[str, Any]:
+               stop: StopFlag | None = None, scenario_name: str | None = None,
+               overrides: Sequence[str] = (), reload: ReloadFlag | None = None,
+               opener: Callable[..., can.BusABC] | None = None, notifier: Notifier | None = None) -> dict[str, Any]:
+    """Run the daemon until ``stop`` (or ``duration_s``); returns the report (also written to report.json).
+
+    :param overrides: the ``--set`` overrides ``config`` was loaded with (a reload applies them again).
+    :param reload: reload requests (default: one that SIGHUP sets, installed from the main thread).
+    :param opener: ``(config, consumed) -> bus`` (default :func:`~hil_runtime.rt.open_bus`).
+    :param notifier: systemd notifications (default: from ``NOTIFY_SOCKET``, a no-op without it).
+    :raises BusError: the bus cannot be opened at start-up.
+    """
     out = Path(out_dir)
     dt = 1.0 / config.loop.rate_hz
-    observer = config.observer.cls(config.observer.params, dt)
-    controller = config.controller.cls(config.controller.params, dt)
-    core = RuntimeCore(config, observer, controller)
+    rig = _Rig(config)
+    core = rig.core
     max_ticks = int(min(duration_s or 600.0, 600.0) * config.loop.rate_hz) + 16
     rec = Recorder(capacity_ticks=max_ticks, max_ticks=max_ticks)
     core.truth_sink = rec.truth_sink
     stop = stop if stop is not None else StopFlag()
-    truth = config.frames.truth.messages if config.frames.truth is not None else []
-    consumed = [config.frames.position.message, config.frames.setpoint.message, *truth]
-    bus = open_bus(config, consumed)
-    f = config.frames
-    skip = own_echo_ids(config, [f.command.message, f.status.message, f.estimate.message])
-    accept = accepted_ids(config, consumed)
+    link = BusLink(config, rig.consumed, opener=opener)
+    link.open()  # BusError: a start failure
+    skip, accept = rig.skip, rig.accept
+    notifier = notifier if notifier is not None else Notifier()
+    reload, restore_sighup = _reload_flag(reload)
+    life = _Lifecycle(notifier, reload, config.path, overrides)
     flog = FrameLog(out, config.logging.frame_format, flush_interval_s=config.logging.flush_interval_s,
-                    threaded=True, signal_columns=SIGNAL_COLUMNS if config.logging.signals else None)
+                    threaded=True, signal_columns=SIGNAL_COLUMNS if config.logging.signals else None,
+                    max_bytes=config.logging.max_bytes or 0, max_files=config.logging.max_files or 0,
+                    retry_interval_s=config.logging.retry_interval_s)
     log.info("running %s on %s:%s at %.0f Hz, logging to %s", config.rig, config.bus.interface,
              config.bus.channel, config.loop.rate_hz, out)
+    realtime = apply_realtime(config)  # after start-up: SCHED_FIFO, mlockall, gc.freeze ... (issue 6)
     rk = RateKeeper(dt, spin_s=config.loop.spin_us * 1e-6)
     frames: list = []
     msgs: list = []
     perf = time.perf_counter
-    tx_errors = 0
     prev_wake = None
     t_origin = rk.start_s
     try:
@@ -67,26 +105,29 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
             t = woke - t_origin
             if duration_s is not None and t >= duration_s:
                 break
-            core.missed_ticks = rk.missed
+            if not link.up and link.maintain(woke):  # re-open a lost bus when its backoff is due
+                if core.state in (State.SAFE, State.FAULT):
+                    log.warning("bus back; the daemon stays %s until inputs are fresh and it is re-enabled "
+                                "(Enable 0, then 1)", core.state.name)
+            core.missed_ticks = life.missed_before + rk.missed
             core.logging_degraded = flog.degraded
             t0 = perf()
-            drain(bus, frames, msgs, skip, accept)
+            link.receive(frames, msgs, skip, accept)
             core.rx(t, frames)
             t1 = perf()
             core.observe()
             t2 = perf()
             core.control()
             t3 = perf()
-            for fid, data in core.tx():
-                m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
-                try:
-                    bus.send(m, timeout=0)
-                except can.CanError as exc:
-                    tx_errors += 1
-                    if tx_errors == 1 or tx_errors % 1000 == 0:
-                        log.warning("send failed (%d so far): %s", tx_errors, exc)
-                    continue
-                msgs.append(m)
+            if link.up:  # while the bus is down nothing is encoded: the alive counters do not skip
+                for fid, data in core.tx():
+                    m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
+                    if link.send(m):
+                        msgs.append(m)
+                link.end_tick()
+            lost = link.take_lost()
+            if lost is not None:
+                core.bus_fault(lost)
             t4 = perf()
             rec.record(core, period_err_us, (t0, t1, t2, t3, t4))
             for m in msgs:
@@ -97,36 +138,345 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
                               round(est.velocity_m_s, 5), round(float(est.pressures_pa[0]) / 1e3, 3),
                               round(float(est.pressures_pa[1]) / 1e3, 3), core.command[0], core.command[1],
                               core.setpoint))
+            life.after_tick(core, link, woke, life.deadlines_before + rk.index, life.missed_before + rk.missed)
+            if life.reload_pending:
+                new = life.poll_reload(core, t)
+                if new is not None:  # swap in one go, between two ticks, in a safe state
+                    old, rig = rig, new
+                    _carry_over(old.core, rig.core, t)
+                    config, core, skip, accept = rig.config, rig.core, rig.skip, rig.accept
+                    core.truth_sink = rec.truth_sink
+                    if (config.loop.rate_hz, config.loop.spin_us) != (old.config.loop.rate_hz, old.config.loop.spin_us):
+                        life.deadlines_before += rk.index
+                        life.missed_before += rk.missed
+                        dt = 1.0 / config.loop.rate_hz
+                        rk = RateKeeper(dt, spin_s=config.loop.spin_us * 1e-6)
+                    reopen = rig.bus_settings() != old.bus_settings()
+                    if reopen:
+                        if not link.reconfigure(config, rig.consumed):
+                            core.bus_fault(link.reason or "cannot re-open")
+                    else:
+                        link.config = config
+                    life.reload_applied(t, old.config, config, core, link, reopen)
+                    del old, new
+                    if not gc.isenabled():  # automatic GC off (realtime): collect the old rig now, in a safe state
+                        gc.collect()
     finally:
         # safe output on the way out, whatever stopped us; then close the bus and flush the
         # logs even if announcing failed
         reason = "shutdown" if stop.signum is None else f"signal {stop.signum}"
+        restore_sighup()
+        notifier.stopping(f"stopping: {reason}")
         try:
-            for fid, data in core.shutdown(reason):
+            frames_out = core.shutdown(reason)
+            life.log_changes(core)
+            if link.bus is None:
+                log.error("bus %s down: the safe command could not be sent on shutdown (the ECU's command "
+                          "timeout vents)", link.where)
+            for fid, data in frames_out if link.bus is not None else ():
                 m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
-                bus.send(m, timeout=0.05)
+                link.bus.send(m, timeout=0.05)
                 flog.frame(m)
         except Exception as exc:  # noqa: BLE001 - the bus and the logs must still be closed
             log.error("could not send the safe command on shutdown: %s", exc)
         finally:
             try:
-                bus.shutdown()
+                link.close()
             finally:
                 flog.close()
+                notifier.close()
     arrays = rec.arrays()
     names = gear_names(config)
     report = build_report(
         rig=config.rig, scenario=scenario_name, duration_s=float(arrays["t_s"][-1]) if arrays["t_s"].size else 0.0,
-        rate_hz=config.loop.rate_hz, core=core, arrays=arrays, missed=rk.missed, observer_type=config.observer.type,
-        target_of=controller.target_position, name_of=lambda v: names.get(int(v), str(v)),
-        extra={"mode": "realtime", "tx_errors": tx_errors, "logging_degraded": flog.degraded,
-               "frame_log": str(flog.path), "recorded_window_s": rec.window_s()},
+        rate_hz=config.loop.rate_hz, core=core, arrays=arrays, missed=life.missed_before + rk.missed,
+        observer_type=config.observer.type,
+        target_of=rig.controller.target_position, name_of=lambda v: names.get(int(v), str(v)),
+        extra={"mode": "realtime", "realtime": realtime, "tx_errors": link.tx_errors, "bus": link.summary(),
+               **life.report(), "logging_degraded": flog.was_degraded,
+               "frame_log": str(flog.path), "logging": flog.stats(), "recorded_window_s": rec.window_s()},
     )
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    log.info("stopped; report in %s", out / "report.json")
+    try:  # a full or read-only disk must not turn a clean stop into a traceback
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        log.info("stopped; report in %s", out / "report.json")
+    except OSError as exc:
+        log.error("stopped; cannot write %s: %s", out / "report.json", exc)
     return report
 
 
 def _mm(v: float | None) -> float | str:
     return "" if v is None else round(v * 1e3, 4)
+
+
+# --------------------------------------------------------------------------- lifecycle
+
+
+class _Rig:
+    """What one config builds: observer, controller, core, the ids the shell filters by.
+
+    A reload builds a whole new one (in a worker thread) and the loop swaps it in at once.
+    """
+
+    def __init__(self, config: Any) -> None:
+        self.config = config
+        dt = 1.0 / config.loop.rate_hz
+        self.observer = config.observer.cls(config.observer.params, dt)
+        self.controller = config.controller.cls(config.controller.params, dt)
+        self.core = RuntimeCore(config, self.observer, self.controller)
+        f = config.frames
+        truth = f.truth.messages if f.truth is not None else []
+        self.consumed = [f.position.message, f.setpoint.message, *truth]
+        self.skip = own_echo_ids(config, [f.command.message, f.status.message, f.estimate.message])
+        self.accept = accepted_ids(config, self.consumed)
+
+    def bus_settings(self) -> tuple:
+        """What the open bus depends on: the bus section and the ids its filters pass."""
+        b = self.config.bus
+        ids = sorted(self.config.db.get_message_by_name(n).frame_id for n in self.consumed)
+        return (b.interface, b.channel, b.bitrate, b.receive_own_messages, b.can_filters, tuple(ids))
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if isinstance(d, dict) and d:
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix[:-1]] = d
+    return out
+
+
+def config_changes(old_raw: dict[str, Any], new_raw: dict[str, Any]) -> list[str]:
+    """``"dotted.key: old -> new"`` for every value that differs between two raw configs."""
+    a, b = _flatten(old_raw), _flatten(new_raw)
+    missing = object()
+    out = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key, missing), b.get(key, missing)
+        if va != vb:
+            sa = "(unset)" if va is missing else repr(va)
+            sb = "(unset)" if vb is missing else repr(vb)
+            out.append(f"{key}: {sa} -> {sb}")
+    return out
+
+
+def _carry_over(old: RuntimeCore, new: RuntimeCore, t_s: float) -> None:
+    """A reloaded core continues the old one's history and counters, and never activates by
+    itself: like SAFE, it needs the enable seen at 0, then 1 (a re-enable)."""
+    new.state_changes = old.state_changes
+    new.state_changes.append(StateChange(t_s, old.state, new.state, "config reloaded"))
+    new.t_s = t_s
+    new.rearm_needed = True
+    for name in ("crc", "counter", "length", "range", "unknown"):
+        setattr(new.counters, name, getattr(old.counters, name))
+    new.rx_ok = old.rx_ok
+    new.tx_count = old.tx_count
+    new.stale_events = old.stale_events
+    for name in ("tx_cmd", "tx_status", "tx_est"):  # the alive counters run on (no skip at the receivers)
+        o, n = getattr(old, name), getattr(new, name)
+        if o.frame_id == n.frame_id:
+            n.counter = o.counter
+
+
+class _ReloadJob:
+    """Load and build the new config in a worker thread (YAML, DBC, plugins: 0.1-1 s of CPU)."""
+
+    def __init__(self, path: Path, overrides: Sequence[str]) -> None:
+        self.path = path
+        self.overrides = list(overrides)
+        self.rig: _Rig | None = None
+        self.problems: list[str] | None = None
+        self.thread = threading.Thread(target=self._run, name="config-reload", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        from .config import load_config
+
+        try:  # a thread inherits the loop's SCHED_FIFO (realtime:): the load must never compete with it
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # 0: this thread only (Linux)
+        except (OSError, AttributeError):
+            pass
+        try:
+            self.rig = _Rig(load_config(self.path, self.overrides))
+        except ConfigError as exc:
+            self.problems = list(exc.problems)
+        except Exception as exc:  # noqa: BLE001 - e.g. a plugin constructor: rejected, the old config stays
+            self.problems = [f"{self.path}: cannot build the new config: {type(exc).__name__}: {exc}"]
+
+    @property
+    def done(self) -> bool:
+        return not self.thread.is_alive()
+
+
+class _Lifecycle:
+    """The daemon's announcements and reloads: state changes to the log and to systemd
+    (STATUS=, READY=1, WATCHDOG=1 while healthy), SIGHUP reloads in a safe state."""
+
+    STATUS_REFRESH_S = 1.0
+
+    def __init__(self, notifier: Notifier, reload: ReloadFlag, path: Path, overrides: Sequence[str]) -> None:
+        self.notifier = notifier
+        self.reload = reload
+        self.path = Path(path)
+        self.overrides = list(overrides)
+        self.notify_socket = notifier.enabled  # (the notifier is closed before the report is built)
+        wd = notifier.watchdog_s if notifier.enabled else None
+        self.gate = WatchdogGate(wd / 2.0) if wd else None
+        self.ready_sent = False
+        self._logged = 0  # state changes logged so far
+        self._bus_up: bool | None = None
+        self._status_key: tuple | None = None
+        self._status_t = -math.inf
+        self._withholding = False
+        self.watchdogs = 0
+        self.deadlines_before = 0  # of the RateKeepers replaced by reloads
+        self.missed_before = 0
+        self.reload_wanted = False  # a request not started yet (deferred while ACTIVE)
+        self._deferred_logged = False
+        self.job: _ReloadJob | None = None
+        self.reloads: list[dict[str, Any]] = []
+
+    # ------------------------------------------------------------------ announcements
+    def status_text(self, core: RuntimeCore, link: BusLink) -> str:
+        last = core.state_changes[-1].reason if core.state_changes else "started"
+        c = core.counters
+        bus = "up" if link.up else f"DOWN ({link.reason})"
+        return (f"{core.state.name} ({last}); bus {link.where} {bus}; rejected crc {c.crc}, counter {c.counter}, "
+                f"length {c.length}, range {c.range}, unknown {c.unknown}; missed ticks {core.missed_ticks}")
+
+    def log_changes(self, core: RuntimeCore) -> bool:
+        """Log the state changes not logged yet; True if there were any."""
+        changes = core.state_changes
+        if self._logged == len(changes):
+            return False
+        while self._logged < len(changes):
+            c = changes[self._logged]
+            self._logged += 1
+            level = logging.WARNING if c.to_state in (State.SAFE, State.FAULT) else logging.INFO
+            log.log(level, "state %s -> %s: %s", c.from_state.name, c.to_state.name, c.reason)
+        return True
+
+    def after_tick(self, core: RuntimeCore, link: BusLink, now_s: float, deadlines: int, missed: int) -> None:
+        changed = self.log_changes(core) or link.up is not self._bus_up
+        self._bus_up = link.up
+        if not self.ready_sent and link.up and core.state is not State.INIT and math.isfinite(core.position_m):
+            self.ready_sent = True
+            self.notifier.ready(self.status_text(core, link))
+            log.info("ready: bus up and the first valid position received (READY=1 to systemd)")
+            changed = False
+            self._status_t = now_s
+        if self.notifier.enabled:
+            if changed:
+                self._send_status(core, link, now_s)
+            elif now_s - self._status_t >= self.STATUS_REFRESH_S:
+                c = core.counters
+                key = (c.crc, c.counter, c.length, c.range, c.unknown, core.missed_ticks, link.reason)
+                if key != self._status_key:
+                    self._send_status(core, link, now_s)
+                self._status_t = now_s
+        if self.gate is not None:
+            ok = self.gate.poll(now_s, deadlines, missed)
+            if ok:
+                self.notifier.watchdog()
+                self.watchdogs += 1
+                if self._withholding:
+                    self._withholding = False
+                    log.warning("loop keeps its deadlines again: WATCHDOG=1 resumed")
+            elif ok is False and not self._withholding:
+                self._withholding = True
+                log.error("loop overrunning (%s): WATCHDOG=1 withheld; systemd restarts the service if this "
+                          "persists", self.gate.last_reason)
+                self.notifier.status(f"{self.status_text(core, link)}; OVERRUNNING: {self.gate.last_reason}")
+
+    def _send_status(self, core: RuntimeCore, link: BusLink, now_s: float) -> None:
+        c = core.counters
+        self._status_key = (c.crc, c.counter, c.length, c.range, c.unknown, core.missed_ticks, link.reason)
+        self._status_t = now_s
+        self.notifier.status(self.status_text(core, link))
+
+    # ------------------------------------------------------------------ reload
+    @property
+    def reload_pending(self) -> bool:
+        return self.reload_wanted or self.job is not None or self.reload.event.is_set()
+
+    def poll_reload(self, core: RuntimeCore, t_s: float) -> _Rig | None:
+        """Drive a reload; returns the new rig when it should be swapped in now.
+
+        A request while ACTIVE waits until the daemon is in a safe state (INIT, READY,
+        SAFE, FAULT): neither the load (CPU) nor the swap happens while it controls.
+        """
+        if self.reload.take():
+            self.reload_wanted = True
+            if self.job is not None:
+                log.info("SIGHUP: a reload is being loaded; the file is read again after it")
+        active = core.state is State.ACTIVE
+        job = self.job
+        if job is not None:
+            if not job.done:
+                return None
+            if job.problems is not None:
+                self.job = None
+                log.error("reload rejected, the running config stays: %d problem(s)", len(job.problems))
+                for line in job.problems:
+                    log.error("reload rejected: %s", line)
+                self.reloads.append({"t_s": round(t_s, 6), "result": "rejected", "problems": job.problems})
+                self.notifier.ready(f"{core.state.name}; reload rejected ({len(job.problems)} problems), "
+                                    f"running config unchanged")
+                return None
+            if active:  # became ACTIVE while loading (it was not when the load started): wait
+                return None
+            self.job = None
+            return job.rig
+        if not self.reload_wanted:
+            return None
+        if active:
+            if not self._deferred_logged:
+                self._deferred_logged = True
+                log.warning("SIGHUP: reload of %s deferred: the daemon is ACTIVE; it is applied once the "
+                            "daemon is not (Enable=0, or SAFE)", self.path)
+                self.reloads.append({"t_s": round(t_s, 6), "result": "deferred", "state": core.state.name})
+                self.notifier.status(f"{core.state.name}; reload deferred until not ACTIVE")
+            return None
+        self.reload_wanted = False
+        self._deferred_logged = False
+        log.info("SIGHUP: reloading %s%s", self.path,
+                 f" (with {len(self.overrides)} --set overrides)" if self.overrides else "")
+        self.notifier.reloading(f"{core.state.name}; reloading {self.path}")
+        self.job = _ReloadJob(self.path, self.overrides)
+        return None
+
+    def reload_applied(self, t_s: float, old: Any, new: Any, core: RuntimeCore, link: BusLink,
+                       bus_reopened: bool) -> None:
+        changes = config_changes(old.raw, new.raw)
+        log.warning("config reloaded from %s: %s; the daemon needs a re-enable (Enable 0, then 1) to activate",
+                    self.path, "; ".join(changes) if changes else "no value changed (DBC and plugins rebuilt)")
+        if bus_reopened:
+            log.warning("bus settings changed: bus %s re-opened (%s)", link.where, "up" if link.up else link.reason)
+        if new.logging != old.logging:
+            log.warning("logging.* changed: applies at the next start (the open logs are kept)")
+        self.reloads.append({"t_s": round(t_s, 6), "result": "applied", "changes": changes,
+                             "bus_reopened": bus_reopened})
+        self.notifier.ready(f"{core.state.name} (config reloaded); bus {link.where} "
+                            f"{'up' if link.up else 'DOWN (' + str(link.reason) + ')'}")
+
+    def report(self) -> dict[str, Any]:
+        n = self.notifier
+        return {
+            "reloads": self.reloads,
+            "systemd": {"notify_socket": self.notify_socket, "sent": n.sent, "dropped": n.dropped,
+                        "watchdog_s": n.watchdog_s if self.notify_socket else None, "watchdog_pings": self.watchdogs,
+                        "watchdog_withheld": self.gate.withheld if self.gate is not None else 0},
+        }
+
+
+def _reload_flag(reload: ReloadFlag | None) -> tuple[ReloadFlag, Callable[[], None]]:
+    """The reload flag; SIGHUP is installed for it when run from the main thread (the CLI)."""
+    if reload is not None:
+        return reload, lambda: None
+    reload = ReloadFlag()
+    if threading.current_thread() is not threading.main_thread():
+        return reload, lambda: None
+    previous = reload.install()
+    return reload, lambda: signal.signal(signal.SIGHUP, previous)

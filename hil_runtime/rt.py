@@ -1,11 +1,17 @@
-"""Shell helpers shared by the real-time programs: opening the bus, draining it, stopping on signals."""
+"""Shell helpers shared by the real-time programs: opening the bus, draining it, keeping it
+alive (:class:`BusLink`: a lost bus is re-opened with exponential backoff), stopping and
+reloading on signals."""
 
 from __future__ import annotations
 
+import errno
 import logging
+import math
 import signal
 import threading
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 import can
@@ -74,10 +80,13 @@ MAX_FRAMES_PER_TICK = 512  # a flood cannot stretch one tick without bound; the 
 
 
 def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozenset[int] = frozenset(),
-          accept_ids: frozenset[int] | None = None, max_frames: int = MAX_FRAMES_PER_TICK) -> list:
+          accept_ids: frozenset[int] | None = None, max_frames: int = MAX_FRAMES_PER_TICK,
+          errors: list | None = None, error_frames: list | None = None) -> list:
     """The frames waiting on the bus now (non-blocking), as (id, data, is_extended).
 
     At most ``max_frames`` are read per call; what is left stays queued for the next tick.
+    A receive error ends the call: it is appended to ``errors`` if given, else logged.
+    Error frames are never returned; they are appended to ``error_frames`` if given.
     """
     out.clear()
     if msgs is not None:
@@ -85,13 +94,20 @@ def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozen
     for _ in range(max_frames):
         try:
             msg = bus.recv(timeout=0)
-        except can.CanError as exc:
-            log.warning("receive error: %s", exc)
+        except (can.CanError, OSError) as exc:
+            if errors is not None:
+                errors.append(exc)
+            else:
+                log.warning("receive error: %s", exc)
             return out
         if msg is None:
             return out
         fid = msg.arbitration_id
-        if msg.is_error_frame or msg.is_remote_frame or fid in skip_ids:
+        if msg.is_error_frame:
+            if error_frames is not None:
+                error_frames.append(msg)
+            continue
+        if msg.is_remote_frame or fid in skip_ids:
             continue
         if accept_ids is not None and fid not in accept_ids:
             continue
@@ -118,3 +134,315 @@ class StopFlag:
 
     def __bool__(self) -> bool:
         return self.event.is_set()
+
+
+class ReloadFlag:
+    """Set by SIGHUP (or :meth:`request`); the daemon reloads its config when it is safe to."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.requests = 0
+
+    def install(self) -> Any:
+        """Handle SIGHUP (main thread only); returns the previous handler."""
+        return signal.signal(signal.SIGHUP, self._handler)
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.request()
+
+    def request(self) -> None:
+        self.requests += 1
+        self.event.set()
+
+    def take(self) -> bool:
+        """True once per request burst (several SIGHUPs before the loop looks count as one)."""
+        if not self.event.is_set():
+            return False
+        self.event.clear()
+        return True
+
+
+# --------------------------------------------------------------------------- bus faults
+
+#: errno values that mean the interface is down or gone: the bus is lost at once
+DOWN_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EBADF, errno.ENETUNREACH})
+
+# linux/can/error.h: error classes in the error frame's id, controller flags in data[1]
+_ERR_CLASSES = ((0x001, "tx-timeout"), (0x002, "lost-arbitration"), (0x004, "controller"), (0x008, "protocol"),
+                (0x010, "transceiver"), (0x020, "no-ack"), (0x040, "bus-off"), (0x080, "bus-error"),
+                (0x100, "restarted"))
+_CTRL_FLAGS = ((0x01, "rx-overflow"), (0x02, "tx-overflow"), (0x04, "rx-warning"), (0x08, "tx-warning"),
+               (0x10, "rx-passive"), (0x20, "tx-passive"), (0x40, "active"))
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_CRTL = 0x004
+
+
+def error_code(exc: BaseException) -> int | None:
+    """The errno behind a python-can or OS error (None if there is none)."""
+    code = getattr(exc, "error_code", None)  # can.CanOperationError
+    if code is None and isinstance(exc, OSError):
+        code = exc.errno
+    if code is None and isinstance(exc.__cause__, OSError):
+        code = exc.__cause__.errno
+    return code if isinstance(code, int) else None
+
+
+def is_down_error(exc: BaseException) -> bool:
+    """Interface down or gone (ENETDOWN, ENODEV, ...): lost at once. Anything else (transmit
+    buffer full: ENOBUFS or python-can's "Transmit buffer full") counts per tick."""
+    return error_code(exc) in DOWN_ERRNOS
+
+
+def describe_error_frame(msg: can.Message) -> tuple[str, bool]:
+    """(``"bus-off"``, ``"controller: tx-passive"``, ..., is it bus-off) for a SocketCAN error frame."""
+    cls = msg.arbitration_id
+    names = [n for bit, n in _ERR_CLASSES if cls & bit]
+    if cls & CAN_ERR_CRTL and len(msg.data) > 1:
+        flags = [n for bit, n in _CTRL_FLAGS if msg.data[1] & bit]
+        if flags:
+            names[names.index("controller")] = "controller: " + "+".join(flags)
+    return (", ".join(names) or f"class 0x{cls:X}"), bool(cls & CAN_ERR_BUSOFF)
+
+
+class Backoff:
+    """Exponential backoff: ``initial_s``, doubling per call of :meth:`next`, capped at ``max_s``."""
+
+    def __init__(self, initial_s: float, max_s: float) -> None:
+        if not 0.0 < initial_s <= max_s:
+            raise ValueError(f"need 0 < initial_s <= max_s, got {initial_s!r}, {max_s!r}")
+        self.initial_s = float(initial_s)
+        self.max_s = float(max_s)
+        self._next = self.initial_s
+
+    def next(self) -> float:
+        d = self._next
+        self._next = min(self._next * 2.0, self.max_s)
+        return d
+
+    def reset(self) -> None:
+        self._next = self.initial_s
+
+
+def interface_problem(interface: str, channel: str, sys_net: Path = Path("/sys/class/net")) -> str | None:
+    """Why a SocketCAN channel cannot carry frames now (missing, down); None if it looks usable.
+
+    Only checked for ``socketcan`` where ``/sys/class/net`` exists; other interfaces: None.
+    """
+    if interface != "socketcan" or not sys_net.is_dir():
+        return None
+    flags_file = sys_net / channel / "flags"
+    try:
+        flags = int(flags_file.read_text().strip(), 16)
+    except FileNotFoundError:
+        return f"no interface {channel}"
+    except (OSError, ValueError):
+        return None
+    return None if flags & 0x1 else f"{channel} is down"  # IFF_UP
+
+
+class BusLink:
+    """The daemon's bus, kept alive across faults.
+
+    Lost at once when an operation reports the interface down or gone (ENETDOWN, ENODEV)
+    or an error frame reports bus-off; lost after ``bus.fail_ticks`` consecutive ticks
+    with another send or receive error (a full transmit queue: ENOBUFS on SocketCAN when
+    no node acknowledges, python-can's "Transmit buffer full"). A lost bus is closed, and
+    re-opened after ``bus.retry_initial_s``, doubling per failed attempt up to
+    ``bus.retry_max_s`` (the wait restarts from the initial value once the bus has stayed
+    up that long). Nothing here raises into the loop except the first :meth:`open`.
+
+    Per tick: :meth:`receive`, :meth:`send` for each frame, :meth:`end_tick`; then
+    :meth:`take_lost` says whether (and why) the bus was lost during the tick, and
+    :meth:`maintain` re-opens a lost bus when its retry is due.
+
+    :param opener: ``(config, consumed) -> bus`` (default :func:`open_bus`); tests inject faults.
+    """
+
+    def __init__(self, config: Any, consumed: Iterable[str], *, opener: Callable[..., can.BusABC] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self.consumed = list(consumed)
+        self._opener = opener or open_bus
+        self._clock = clock
+        b = config.bus
+        self.backoff = Backoff(b.retry_initial_s, b.retry_max_s)
+        self.fail_ticks = int(b.fail_ticks)
+        self.bus: can.BusABC | None = None
+        self.up = False
+        self.reason: str | None = "not open"  # why the bus is down (None while up)
+        self.next_try_s = math.inf
+        self.attempts = 0  # failed re-open attempts since the bus was lost
+        self.up_since_s: float | None = None
+        self.down_since_s: float | None = None
+        self.faults = 0
+        self.reopens = 0
+        self.tx_errors = 0
+        self.rx_errors = 0
+        self.error_frames = 0
+        self.error_frame_kinds: dict[str, int] = {}
+        self._lost: str | None = None
+        self._bad_ticks = 0
+        self._tick_error: str | None = None
+        self._rx_errors: list = []
+        self._err_frames: list = []
+
+    @property
+    def where(self) -> str:
+        return f"{self.config.bus.interface}:{self.config.bus.channel}"
+
+    # ------------------------------------------------------------------ open / close
+    def open(self) -> None:
+        """First open (start-up): raises :class:`BusError` if the bus cannot be opened."""
+        self.bus = self._opener(self.config, self.consumed)
+        self._set_up()
+
+    def _set_up(self) -> None:
+        self.up = True
+        self.reason = None
+        self.up_since_s = self._clock()
+        self.down_since_s = None
+        self.attempts = 0
+        self._bad_ticks = 0
+        self.next_try_s = math.inf
+
+    def close(self) -> None:
+        bus, self.bus = self.bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except Exception as exc:  # noqa: BLE001 - a dead bus may fail to close; it is dropped anyway
+                log.debug("bus shutdown failed: %s", exc)
+
+    def reconfigure(self, config: Any, consumed: Iterable[str]) -> bool:
+        """New settings (config reload): re-open now. False if that failed (then retried with backoff)."""
+        self.close()
+        self.config = config
+        self.consumed = list(consumed)
+        b = config.bus
+        self.backoff = Backoff(b.retry_initial_s, b.retry_max_s)
+        self.fail_ticks = int(b.fail_ticks)
+        self.up = False
+        self.up_since_s = None
+        self.down_since_s = self._clock()
+        self.reason = "re-opening with new settings"
+        self.attempts = 0
+        self.next_try_s = -math.inf
+        return self.maintain(self._clock())
+
+    def _lose(self, reason: str) -> None:
+        now = self._clock()
+        self.faults += 1
+        if self.up_since_s is not None and now - self.up_since_s >= self.backoff.max_s:
+            self.backoff.reset()  # it had been fine for a while: start over with short waits
+        self.up = False
+        self.up_since_s = None
+        self.down_since_s = now
+        self.reason = reason
+        self._lost = reason
+        self.attempts = 0
+        self.close()
+        delay = self.backoff.next()
+        self.next_try_s = now + delay
+        log.error("bus %s lost: %s; re-opening in %.3g s", self.where, reason, delay)
+
+    def take_lost(self) -> str | None:
+        """Why the bus was lost since the last call (None: it was not)."""
+        r, self._lost = self._lost, None
+        return r
+
+    def maintain(self, now_s: float) -> bool:
+        """Re-open a lost bus when its retry is due; True if it is up again now."""
+        if self.up or now_s < self.next_try_s:
+            return False
+        b = self.config.bus
+        problem = interface_problem(b.interface, b.channel)
+        if problem is None:
+            try:
+                self.bus = self._opener(self.config, self.consumed)
+            except Exception as exc:  # noqa: BLE001 - BusError, OSError, ...: retried
+                problem = str(exc)
+        if problem is not None:
+            self.attempts += 1
+            delay = self.backoff.next()
+            self.next_try_s = now_s + delay
+            self.reason = problem
+            log.warning("bus %s still down (attempt %d): %s; next try in %.3g s", self.where, self.attempts,
+                        problem, delay)
+            return False
+        down_s = now_s - self.down_since_s if self.down_since_s is not None else 0.0
+        self.reopens += 1
+        self._set_up()
+        log.warning("bus %s re-opened after %.1f s down", self.where, down_s)
+        return True
+
+    # ------------------------------------------------------------------ per tick
+    def receive(self, out: list, msgs: list | None, skip_ids: frozenset[int],
+                accept_ids: frozenset[int] | None) -> list:
+        """:func:`drain` the bus (nothing while it is down); error frames and receive errors are judged here."""
+        if not self.up or self.bus is None:
+            out.clear()
+            if msgs is not None:
+                msgs.clear()
+            return out
+        rx_err = self._rx_errors
+        err_frames = self._err_frames
+        drain(self.bus, out, msgs, skip_ids, accept_ids, errors=rx_err, error_frames=err_frames)
+        if err_frames:
+            self._error_frames(err_frames)
+            err_frames.clear()
+        if rx_err:
+            exc = rx_err[0]
+            rx_err.clear()
+            self.rx_errors += 1
+            if self.up:
+                if is_down_error(exc):
+                    self._lose(f"receive failed: {exc}")
+                else:
+                    self._tick_error = f"receive failed: {exc}"
+        return out
+
+    def _error_frames(self, frames: list) -> None:
+        for m in frames:
+            self.error_frames += 1
+            text, bus_off = describe_error_frame(m)
+            n = self.error_frame_kinds.get(text, 0) + 1
+            self.error_frame_kinds[text] = n
+            if bus_off and self.up:
+                self._lose(f"error frame: {text}")
+            elif n == 1 or n % 1000 == 0:
+                log.warning("error frame on %s: %s (%d so far)", self.where, text, n)
+
+    def send(self, msg: can.Message) -> bool:
+        """Send without waiting; False if not sent (the bus is down, or the error is counted)."""
+        if not self.up or self.bus is None:
+            return False
+        try:
+            self.bus.send(msg, timeout=0)
+        except (can.CanError, OSError) as exc:
+            self.tx_errors += 1
+            if is_down_error(exc):
+                self._lose(f"send failed: {exc}")
+            else:
+                self._tick_error = f"send failed: {exc}"
+                if self.tx_errors == 1 or self.tx_errors % 1000 == 0:
+                    log.warning("send failed on %s (%d so far): %s", self.where, self.tx_errors, exc)
+            return False
+        return True
+
+    def end_tick(self) -> None:
+        """Judge the tick: ``fail_ticks`` consecutive ticks with an error lose the bus."""
+        err, self._tick_error = self._tick_error, None
+        if not self.up:
+            return
+        if err is None:
+            self._bad_ticks = 0
+            return
+        self._bad_ticks += 1
+        if self._bad_ticks >= self.fail_ticks:
+            self._lose(f"{err} ({self._bad_ticks} ticks in a row)")
+
+    def summary(self) -> dict[str, Any]:
+        return {"interface": self.config.bus.interface, "channel": self.config.bus.channel, "up": self.up,
+                "faults": self.faults, "reopens": self.reopens, "tx_errors": self.tx_errors,
+                "rx_errors": self.rx_errors, "error_frames": self.error_frames,
+                "error_frame_kinds": dict(self.error_frame_kinds), "down_reason": self.reason}

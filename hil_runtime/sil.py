@@ -127,7 +127,8 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
             "wall_time_s": round(wall, 4),
             "real_time_factor": round((n_ticks * dt) / wall, 2) if wall > 0 else None,
             "ecu": {"commands_ok": ecu.commands_ok, "command_timeouts": ecu.timeouts,
-                    "rejected": ecu.counters.as_dict()},
+                    "rejected": ecu.counters.as_dict(),
+                    "faults": dict(ecu.faults.counts) if ecu.faults is not None else {}},
         },
     )
     if out is not None:

@@ -9,6 +9,11 @@ never applied); vent every chamber when no valid command arrived for
 ``ecu.command_timeout_ms``; (2) advance the plant by one ECU period with the
 command held; (3) send the position frame (sensor model: delay, quantization,
 noise) and, at their own rate, the simulation-truth frames.
+
+Faults (``ecu.faults``, :mod:`sim_ecu.faults`) act inside the tick: stuck valves on
+the command the plant gets and a supply drop on the plant before (2), sensor faults on
+the reading and frame faults (counter, CRC, drop, duplicate, delay) on the position
+frame in (3). Truth frames always carry the truth.
 """
 
 from __future__ import annotations
@@ -19,8 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from hil_runtime.codec import RxRouter, TxFrame
+from hil_runtime.codec import RxRouter, TxFrame, signal_unit_factor
 
+from .faults import FaultInjector, make_rng
 from .plants.base import Plant
 
 # truth frame signal -> (attribute path) for the gearbox DBC; other rigs add theirs
@@ -65,11 +71,26 @@ class EcuCore:
                 self._pos_values[name] = 0.0
         self._truth_values = [{s.name: 0.0 for s in db.get_message_by_name(f.name).signals
                                if s.name in TRUTH_SIGNALS} for f in self.tx_truth]
+        self.faults = self._make_faults(config, plant, db)  # None: no fault scheduled
         self.reset()
+
+    def _make_faults(self, config: Any, plant: Plant, db: Any) -> FaultInjector | None:
+        specs = getattr(config.ecu, "faults", None)
+        if not specs:
+            return None
+        msg = db.get_message_by_name(config.frames.position.message)
+        sig = msg.get_signal_by_name(self.pos_signal)
+        k = signal_unit_factor(msg, sig)
+        lo = sig.minimum * k if sig.minimum is not None else -math.inf
+        hi = sig.maximum * k if sig.maximum is not None else math.inf
+        return FaultInjector(specs, tick_s=self.period_s, pos_tx=self.tx_pos, pos_limits_m=(lo, hi),
+                             inputs=self.inputs, plant=plant, rng=make_rng(getattr(plant, "rng", None), config.ecu.seed))
 
     def reset(self) -> None:
         start = self.config.ecu.start_position_mm * 1e-3
         self.plant.reset(start)
+        if self.faults is not None:
+            self.faults.reset()
         self.tick = 0
         self.last_cmd_s = -math.inf
         self.vented = True
@@ -94,12 +115,23 @@ class EcuCore:
 
     def step(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> list[tuple[int, bytes]]:
         self.rx(t_s, frames)
-        self.plant.advance(self.period_s, self.vent if self.vented else self.u)
+        u = self.vent if self.vented else self.u
+        f = self.faults
+        if f is not None:
+            u = f.command(t_s, u)  # stuck valves
+            f.supply(t_s)  # supply drop
+        self.plant.advance(self.period_s, u)
         out = []
         if self.tick % self.pos_every == 0:
             self._pos_values[self.pos_signal] = self.plant.measure()
             self.plant.measure_aux(self._pos_values)
-            out.append((self.tx_pos.frame_id, self.tx_pos.encode(self._pos_values)))
+            if f is None:
+                out.append((self.tx_pos.frame_id, self.tx_pos.encode(self._pos_values)))
+            else:
+                self._pos_values[self.pos_signal] = f.sensor(t_s, self._pos_values[self.pos_signal])
+                f.frames(t_s, self.tick, f.encode(t_s, self._pos_values), out)
+        elif f is not None:
+            f.frames(t_s, self.tick, None, out)  # the delay line releases on every tick
         if self.tick % self.truth_every == 0:
             for txf, values in zip(self.tx_truth, self._truth_values):
                 self._fill_truth(values)

@@ -9,6 +9,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hil_runtime.realtime import apply_realtime
 from hil_runtime.rt import StopFlag, accepted_ids, drain, open_bus, own_echo_ids
 from hil_runtime.scheduler import RateKeeper
 
@@ -27,17 +28,25 @@ def run_ecu(config: Any, *, duration_s: float | None = None, stop: StopFlag | No
     truth = config.frames.truth.messages if config.frames.truth is not None else []
     skip = own_echo_ids(config, [config.frames.position.message, *truth])
     accept = accepted_ids(config, [config.frames.command.message])
+    realtime = apply_realtime(config, role="ecu")  # after start-up (issue 6)
     rk = RateKeeper(ecu.period_s, spin_s=config.loop.spin_us * 1e-6)
     frames: list = []
     tx_errors = 0
     log.info("sim-ecu: %s plant on %s:%s, period %.3f ms", config.plant.type, config.bus.interface,
              config.bus.channel, ecu.period_s * 1e3)
+    edges = ecu.faults.schedule() if ecu.faults is not None else []  # (t, line): fault starts and ends
+    for spec in getattr(config.ecu, "faults", ()):
+        log.info("fault scheduled: %s", spec.describe())
+    next_edge = 0
     try:
         while not stop:
             rk.wait()
             t = rk.last_wakeup_s - rk.start_s
             if duration_s is not None and t >= duration_s:
                 break
+            while next_edge < len(edges) and t >= edges[next_edge][0] - 1e-9:
+                log.warning("%s (t = %.3f s)", edges[next_edge][1], t)
+                next_edge += 1
             for fid, data in ecu.step(t, drain(bus, frames, skip_ids=skip, accept_ids=accept)):
                 try:
                     bus.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False,
@@ -49,6 +58,9 @@ def run_ecu(config: Any, *, duration_s: float | None = None, stop: StopFlag | No
     finally:
         bus.shutdown()
     summary = {"ticks": ecu.tick, "missed": rk.missed, "commands_ok": ecu.commands_ok,
-               "command_timeouts": ecu.timeouts, "rejected": ecu.counters.as_dict(), "tx_errors": tx_errors}
+               "command_timeouts": ecu.timeouts, "rejected": ecu.counters.as_dict(), "tx_errors": tx_errors,
+               "realtime": realtime}
+    if ecu.faults is not None:
+        summary["faults"] = dict(ecu.faults.counts)
     log.info("sim-ecu stopped: %s", summary)
     return summary

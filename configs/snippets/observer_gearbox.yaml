@@ -81,7 +81,7 @@ observer:
     release_hold_samples: 10   # samples near a hold point before the piston counts as held there
     # --- step kernel: numba-compiled when installed (pip install 'hil-runtime[jit]'), else pure Python;
     #     the same source and results (docs/observer-study.md; benchmarks/bench_ekf.py for the speed)
-    jit: auto                  # auto | on (fail without numba) | off
+    jit: auto                  # auto | numba (fail without it) | python
     # --- measured supply pressure (frames.position.supply_signal): the model runs at it. A p_sup filter
     #     state was tried for issue 4 and removed: it absorbed the C_in/C_ex fill-rate errors (N->L / N->H
     #     went from 7-8 to 180-190 kPa, docs/observer-study.md)

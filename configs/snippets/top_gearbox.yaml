@@ -26,7 +26,10 @@ frames:
              supply_signal: SupplyPressure,  # measured supply (abs) in the same frame: the observer's model runs at it
              supply_min_kpa: 650.0,          # kPa abs (5.5 bar gauge): below it a shift cannot be trusted (truck AMTs
                                              #   typically need >= 6 bar gauge; no figure in seed 000) -> SAFE "supply low"
-             supply_low_periods: 5}          # 5 frames (5 ms) in a row, so one corrupt-but-valid reading does not trip
+             supply_low_periods: 5,          # 5 frames (5 ms) in a row, so one corrupt-but-valid reading does not trip
+             plausibility_limit_mm: 5.0,     # mm: measured vs estimated displacement over 50 ms, for 100 ms -> SAFE; healthy
+             plausibility_window_ms: 50.0,   #   closed-loop runs (seeds 1-6) stay <= 0.6 mm at 1 kHz, <= 1.1 mm at 100 Hz,
+             plausibility_persist_ms: 100.0} #   a stuck sensor / valve gives 10-250 mm; null turns it off (e.g. observer kf)
   command:  {message: ValveCommand}                                              # 1 ms (DBC): one command per control tick
   setpoint: {message: GearRequest, signal: Gear, enable_signal: Enable, timeout_periods: 10}  # 20 ms (DBC); stale after 200 ms
   # Monitoring (runtime -> bench) at 100 Hz: enough to watch a ~100 ms shift, cheap on the bus.

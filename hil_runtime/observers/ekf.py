@@ -125,7 +125,7 @@ class GearboxObserverParams(GearboxModelParams):
         10, min=1, max=100000,
         doc="samples within release_sigmas of a hold point before the piston counts as held there")
     jit: str = param(
-        "auto", choices=("auto", "on", "off"),
+        "auto", choices=("auto", "numba", "python"),
         doc="GearboxEKF's step kernel: numba-compiled (pip install 'hil-runtime[jit]'; compiled or loaded "
             "from numba's cache and warmed up when the observer is built) or pure Python; auto: numba "
             "when installed")
@@ -607,18 +607,19 @@ _JIT_NOTED: list[str] = []
 def select_kernel(mode: str) -> Any:
     """The step kernel for ``jit`` mode ``mode``: :func:`ekf_core` or its numba build.
 
-    ``auto``: numba when importable (else pure Python, one log line); ``on``: numba or a
-    ConfigError saying how to install it; ``off``: pure Python.
+    ``auto``: numba when importable (else pure Python, one log line); ``numba``: numba or a
+    ConfigError saying how to install it; ``python``: pure Python. (Not on/off: YAML reads
+    those as booleans.)
     """
-    if mode == "off":
+    if mode == "python":
         return ekf_core
     from . import _jit
 
     try:
         return _jit.build()["ekf_core"]
     except ImportError as exc:
-        if mode == "on":
-            raise ConfigError(f"observer.params.jit: 'on' needs numba ({exc}); "
+        if mode == "numba":
+            raise ConfigError(f"observer.params.jit: 'numba' needs numba ({exc}); "
                               "install it with: pip install 'hil-runtime[jit]'") from None
         if not _JIT_NOTED:
             _JIT_NOTED.append(str(exc))
@@ -654,7 +655,16 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
         self.valves = gm.ValveDelay(2, params.valve_delay_on_s, params.valve_delay_off_s, dt_s,
                                      params.valve_ramp_s)
         self.reset(0.0)
+        self._warm_up()
         self.estimate.valid = False
+
+    def _warm_up(self) -> None:
+        """One kernel call with this filter's own argument types, on copies, so that the first
+        real step does not load or compile a numba specialization (tens of ms) in the loop."""
+        x, P, cc = self.x.copy(), self.P.copy(), self.cc.copy()
+        for has_z in (True, False):
+            self._core(self._c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau,
+                       x, P, cc, self._A, self._work, self._tmp, 0.5, 0.5, self.dt_s, float(x[4]), has_z)
 
     def _constants(self) -> None:
         """The model's float constants and the state bounds, from ``params``."""

@@ -40,12 +40,21 @@ def main() -> int:
     hil = start("hil-runtime", ["-m", "hil_runtime", "run", config, *sets, "--out", str(out / "run"),
                                 "--scenario-name", Path(scenario).stem])
     time.sleep(1.5)
-    sup = start("supervise", ["-m", "hil_runtime", "supervise", config, *sets, "--scenario", scenario])
+    # the supervisor holds its last request for 3 s after the scenario ("scenario done"): the
+    # daemon is stopped inside that window, so its setpoint is still fresh and the last state
+    # change is the signal's, however slow a loaded machine makes the processes
+    sup = start("supervise", ["-m", "hil_runtime", "supervise", config, *sets, "--scenario", scenario,
+                              "--linger", "3"])
     result = {}
     try:
+        deadline = time.monotonic() + 120.0
+        while sup.poll() is None and time.monotonic() < deadline:
+            if "scenario done" in (out / "supervise.log").read_text():
+                break
+            time.sleep(0.02)
+        if hil.poll() is None:
+            hil.send_signal(signal.SIGTERM)
         result["supervise"] = sup.wait(timeout=120)
-        # stop the daemon at once, before the missing setpoints (200 ms) would send it to SAFE
-        # by themselves: the last state change must then be the signal's
     finally:
         for name, p in (("hil-runtime", hil), ("sim-ecu", ecu)):
             if p.poll() is None:

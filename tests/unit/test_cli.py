@@ -114,3 +114,33 @@ def test_sil_and_sim_ecu_need_a_plant_section(capsys, tmp_path):
         ecu_main([str(cfg)])
     assert ei.value.code == 2
     assert "plant: required by this command" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("arg, needle", [("-1", "must be >= 0 and finite, got '-1'"), ("inf", "must be >= 0 and finite"),
+                                         ("soon", "expected a number of seconds, got 'soon'")])
+def test_supervise_linger_must_be_a_finite_non_negative_number(capsys, arg, needle):
+    code, err = run(["supervise", CONFIG, "--scenario", SCENARIO, "--linger", arg], capsys)
+    assert code == 2 and "--linger" in err and needle in err
+
+
+def test_supervise_linger_keeps_the_last_request_alive_after_the_end(capsys, tmp_path):
+    import can
+
+    short = tmp_path / "short.yaml"
+    short.write_text("name: short\nsteps:\n  - {at_s: 0.0, request: High}\nend_s: 0.1\n")
+    counts = {}
+    for linger in ("0", "0.5"):
+        rx = can.Bus(interface="virtual", channel=f"linger-{linger}", receive_own_messages=False)
+        try:
+            code = main(["supervise", CONFIG, "--scenario", str(short), "--linger", linger,
+                         "--set", "bus.interface=virtual", "--set", f"bus.channel=linger-{linger}"])
+            assert code == 0
+            n = 0
+            while rx.recv(timeout=0) is not None:
+                n += 1
+            counts[linger] = n
+        finally:
+            rx.shutdown()
+        assert "scenario done" in capsys.readouterr().out
+    # 0.5 s more of the 20 ms GearRequest: ~25 more frames (>= 10 whatever the machine's load)
+    assert counts["0.5"] - counts["0"] >= 10, counts

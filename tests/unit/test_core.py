@@ -399,3 +399,32 @@ def test_supply_config_errors(tmp_path):
     with pytest.raises(ConfigError) as ei:
         load_config(p)
     assert "frames.position.supply_min_kpa: needs supply_signal" in str(ei.value)
+
+
+def test_rearm_at_start_needs_an_enable_edge_before_the_first_activation():
+    cfg = load_config(REPO / "configs" / "gearbox.yaml", ["frames.setpoint.rearm_at_start=true"])
+    core, bench = make_core(cfg), Bench(cfg)
+    run(core, bench, 100, gear=2, enable=True)  # a request held at Enable 1 from before the (re)start
+    assert core.state is State.READY and core.rearm_needed
+    _, t = run(core, bench, 21, t0=0.1, gear=2, enable=False)
+    run(core, bench, 21, t0=t, gear=2, enable=True)
+    assert core.state is State.ACTIVE
+    # the default (tests, SIL, scenarios): Enable 1 at start activates at once
+    core2 = make_core(load_config(REPO / "configs" / "gearbox.yaml"))
+    run(core2, bench, 5, gear=2, enable=True)
+    assert core2.state is State.ACTIVE
+
+
+def test_plausibility_settings_come_from_the_config():
+    cfg = load_config(REPO / "configs" / "gearbox.yaml", ["frames.position.plausibility_limit_mm=8.0",
+                                                          "frames.position.plausibility_window_ms=40.0",
+                                                          "frames.position.plausibility_persist_ms=60.0"])
+    core = make_core(cfg)
+    assert (core.plausibility_limit_m, core.plausibility_window_s, core.plausibility_persist_s) == \
+        pytest.approx((8e-3, 0.04, 0.06))
+    assert core._pl_n == 40
+    off = make_core(load_config(REPO / "configs" / "gearbox.yaml", ["frames.position.plausibility_limit_mm=null"]))
+    assert off.plausibility_limit_m is None
+    from hil_runtime.errors import ConfigError
+    with pytest.raises(ConfigError, match="frames.position.plausibility_limit_mm"):
+        load_config(REPO / "configs" / "gearbox.yaml", ["frames.position.plausibility_limit_mm=0"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -283,12 +284,12 @@ def _rel(a, b, floor):
 
 
 def _jit_param(mode):
-    if mode == "on":
+    if mode == "numba":
         pytest.importorskip("numba")
     return mode
 
 
-@pytest.mark.parametrize("jit", ["off", "on"])  # the pure-Python kernel and its numba build
+@pytest.mark.parametrize("jit", ["python", "numba"])  # the pure-Python kernel and its numba build
 @pytest.mark.parametrize("pos_delay", [5e-4, 0.0])  # the fast update has a tau = 0 branch (shipped config)
 @pytest.mark.parametrize("dt", [1e-4, 1e-3])
 def test_fast_ekf_matches_filterpy(dt, pos_delay, jit):
@@ -316,7 +317,7 @@ def test_fast_ekf_matches_filterpy(dt, pos_delay, jit):
     assert a.estimate.pressures_pa[0] == a.x[0] and a.estimate.position_m == a.x[4]
 
 
-@pytest.mark.parametrize("jit", ["off", "on"])
+@pytest.mark.parametrize("jit", ["python", "numba"])
 @pytest.mark.parametrize("dt", [1e-4, 1e-3])
 def test_fast_ekf_matches_filterpy_with_measured_supply(dt, jit):
     # a measured supply that drops by 10 % mid-run (noisy, quantised readings): both filters
@@ -376,7 +377,7 @@ def test_measured_supply_filter_ignores_noise_and_implausible_readings():
     assert ob._bounds[8] == 1.2 * ob.supply_pressure_pa
 
 
-@pytest.mark.parametrize("jit", ["off", "on"])
+@pytest.mark.parametrize("jit", ["python", "numba"])
 @pytest.mark.parametrize("dt", [1e-4, 3e-4, 1e-3])
 def test_fast_predict_is_the_model_functions(dt, jit):
     # the fused float predict (Jacobian, flows, Q, propagation in one pass) is bit for bit
@@ -400,7 +401,7 @@ def test_fast_predict_is_the_model_functions(dt, jit):
             assert np.array_equal(ob.x, gm.propagate(p, x0, ue, dt, cc)), k
             assert np.array_equal(ob.cc, cc), k
             ref = F @ p0 @ F.T + Q
-            if jit == "off":  # numpy's products, the same as the reference's
+            if jit == "python":  # numpy's products, the same as the reference's
                 assert np.allclose(ob.P, ref, rtol=1e-12, atol=0.0), k
             else:  # plain loops sum in another order: compare on the scale of each entry's sigmas
                 d = np.sqrt(np.diag(ref))
@@ -528,8 +529,6 @@ def test_params_validation_names_the_key():
 
 
 def test_snippet_params_build_and_differ_from_plant_values():
-    import pathlib
-
     import yaml
 
     path = pathlib.Path(__file__).resolve().parents[2] / "configs" / "snippets" / "observer_gearbox.yaml"
@@ -613,12 +612,20 @@ def test_jit_on_without_numba_is_a_clear_error_and_auto_falls_back(monkeypatch, 
 
     monkeypatch.setattr(_jit, "build", no_numba)
     monkeypatch.setattr(ekf, "_JIT_NOTED", [])
-    with pytest.raises(ConfigError, match=r"observer.params.jit: 'on' needs numba .*pip install 'hil-runtime\[jit\]'"):
-        GearboxEKF(GearboxObserverParams(jit="on"), 1e-3)
+    with pytest.raises(ConfigError, match=r"observer.params.jit: 'numba' needs numba .*pip install 'hil-runtime\[jit\]'"):
+        GearboxEKF(GearboxObserverParams(jit="numba"), 1e-3)
     with caplog.at_level("INFO", logger="hil_runtime.observers.ekf"):
         ob = GearboxEKF(GearboxObserverParams(jit="auto"), 1e-3)
     assert ob._core is ekf.ekf_core
     assert "numba not installed: the EKF runs its pure-Python kernel" in caplog.text
-    assert GearboxEKF(GearboxObserverParams(jit="off"), 1e-3)._core is ekf.ekf_core
+    assert GearboxEKF(GearboxObserverParams(jit="python"), 1e-3)._core is ekf.ekf_core
     with pytest.raises(ConfigError, match="jit"):
         build(GearboxObserverParams, {"jit": "fast"}, "observer.params")
+
+
+def test_jit_mode_from_the_command_line():
+    from hil_runtime.config import load_config
+    cfg_path = pathlib.Path(__file__).resolve().parents[2] / "configs" / "gearbox.yaml"
+    assert load_config(cfg_path, ["observer.params.jit=python"]).observer.params.jit == "python"
+    with pytest.raises(ConfigError, match="observer.params.jit"):  # YAML's off is a boolean, not a mode
+        load_config(cfg_path, ["observer.params.jit=off"])

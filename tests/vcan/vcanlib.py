@@ -43,7 +43,7 @@ VM_SETS = {
     "ecu.command_timeout_ms": "200",
     # the VM's emulated CPU does not match numba's on-disk cache of the host, and compiling the
     # EKF kernel under software emulation takes minutes: pure Python here (the JIT is tested on the host)
-    "observer.params.jit": "off",
+    "observer.params.jit": "python",
 }
 
 
