@@ -224,7 +224,7 @@ class RuntimeCore:
     plausibility_persist_s = 0.1
 
     def _init_plausibility(self) -> None:
-        n = max(1, round(self.plausibility_window_s / self.dt_s))
+        n = max(2, round(self.plausibility_window_s / self.dt_s))  # 1 tick could never be judged
         self._pl_n = n
         self._pl_z = [math.nan] * n  # ring by tick: measured position n ticks ago (NaN: none)
         self._pl_int = [0.0] * n  # ... and the integrated estimated velocity then
@@ -385,6 +385,7 @@ class RuntimeCore:
         """
         if self.state is not State.FAULT:
             self._goto(State.SAFE, f"bus fault: {reason}")
+        self.rearm_needed = True  # also when already SAFE with Enable seen 0: a new fault, a new re-enable
         self.command[:] = self.safe_command
 
     def shutdown(self, reason: str) -> list[tuple[int, bytes]]:

@@ -231,10 +231,12 @@ class _Rig:
         self.accept = accepted_ids(config, self.consumed)
 
     def bus_settings(self) -> tuple:
-        """What the open bus depends on: the bus section and the ids its filters pass."""
+        """What the open bus link depends on: the bus section (the retry and failure settings
+        included: the link is rebuilt with them) and the ids its filters pass."""
         b = self.config.bus
         ids = sorted(self.config.db.get_message_by_name(n).frame_id for n in self.consumed)
-        return (b.interface, b.channel, b.bitrate, b.receive_own_messages, b.can_filters, tuple(ids))
+        return (b.interface, b.channel, b.bitrate, b.receive_own_messages, b.can_filters, tuple(ids),
+                b.retry_initial_s, b.retry_max_s, b.fail_ticks)
 
 
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
@@ -405,7 +407,9 @@ class _Lifecycle:
         """Drive a reload; returns the new rig when it should be swapped in now.
 
         A request while ACTIVE waits until the daemon is in a safe state (INIT, READY,
-        SAFE, FAULT): neither the load (CPU) nor the swap happens while it controls.
+        SAFE, FAULT) before the load starts; the swap happens only in a safe state. A load
+        already running when the bench enables goes on beside the loop (0.1-1 s of a worker
+        thread at normal priority, sharing the GIL), so its CPU can cost the loop ticks then.
         """
         if self.reload.take():
             self.reload_wanted = True

@@ -93,8 +93,10 @@ class FaultSpec:
     valve: str | None = param(None, doc="valve_stuck: the valve's command signal (e.g. Solenoid1)")
     stuck: str | None = param(None, choices=("open", "closed"),
                               doc="valve_stuck: open (command 1: chamber on supply) or closed (0: vented)")
-    target_kpa: float | None = param(None, unit="kPa", min=0.0, min_exclusive=True,
-                                     doc="supply_drop: supply pressure to fall to, absolute")
+    target_kpa: float | None = param(None, unit="kPa", min=0.0, min_exclusive=True, max=2000.0,
+                                     doc="supply_drop: supply pressure to fall to, absolute (at or below "
+                                         "atmosphere: a total loss, the line at atmosphere; at most the "
+                                         "SupplyPressure signal's 2000 kPa)")
     ramp_ms: float | None = param(None, unit="ms", min=0.0,
                                   doc="supply_drop: time to reach target_kpa (and to recover after the window); "
                                       "null or 0: a step")
@@ -347,6 +349,9 @@ class FaultInjector:
                 w = min(1.0, (a.end_s - a.start_s) / ramp) - (t_s - a.end_s) / ramp
                 if w > 0.0:
                     p = nominal + (a.level - nominal) * w
+        p_min = 1.0001 * self.plant.params.p_atm  # a total loss: the line vents to (just above) atmosphere
+        if p < p_min:
+            p = p_min
         if p != self._supply_set:
             self.plant.set_supply_pa(p)
             self._supply_set = p
@@ -359,7 +364,8 @@ class FaultInjector:
             if a.active(t_s):
                 if a.value is None:
                     v = a.spec.value_m
-                    a.value = v if v is not None else (self._last_z if self._last_z is not None else z0)
+                    v = v if v is not None else (self._last_z if self._last_z is not None else z0)
+                    a.value = min(max(v, self.pos_lo), self.pos_hi)  # the frame carries the DBC's range only
                 z = a.value
         for a in self._noise:
             if a.active(t_s):

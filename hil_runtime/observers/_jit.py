@@ -17,7 +17,9 @@ caller falls back to the pure-Python kernel.
 
 from __future__ import annotations
 
+import hashlib
 import types
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -122,9 +124,25 @@ def build() -> dict[str, Callable]:
         return _BUILT
     import numba  # noqa: F401 - ImportError is the caller's signal to stay on pure Python
 
+    from .. import physics
     from . import ekf
     from . import gearbox_model as gm
 
+    # numba checks a cached kernel only against the file of the function it compiled; the
+    # kernel also inlines the other modules' code and constants, so the cache lives in a
+    # directory named by a hash of all of them: an edit of any never loads a stale build
+    digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (ekf, gm, physics)) +
+                            Path(__file__).read_bytes()).hexdigest()[:16]
+    saved = numba.config.CACHE_DIR
+    base = saved or str(Path(__file__).resolve().parent / "__pycache__")
+    numba.config.CACHE_DIR = str(Path(base) / f"hil-ekf-{digest}")
+    try:
+        return _compile(numba, ekf, gm)
+    finally:
+        numba.config.CACHE_DIR = saved
+
+
+def _compile(numba: Any, ekf: Any, gm: Any) -> dict[str, Callable]:
     njit = numba.njit(cache=True, nogil=True)
     h = _helpers(njit)
     partials = _rebuild(gm._chamber_partials, njit)

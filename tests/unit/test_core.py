@@ -428,3 +428,25 @@ def test_plausibility_settings_come_from_the_config():
     from hil_runtime.errors import ConfigError
     with pytest.raises(ConfigError, match="frames.position.plausibility_limit_mm"):
         load_config(REPO / "configs" / "gearbox.yaml", ["frames.position.plausibility_limit_mm=0"])
+
+
+def test_a_bus_fault_while_already_safe_still_needs_a_fresh_re_enable(cfg):
+    core, bench = make_core(cfg), Bench(cfg)
+    _, t = run(core, bench, 30, gear=2, enable=True)
+    assert core.state is State.ACTIVE
+    _, t = run(core, bench, 30, t0=t, gear=2, enable=True, position=False)  # position stale -> SAFE
+    assert core.state is State.SAFE
+    _, t = run(core, bench, 21, t0=t, gear=2, enable=False)  # Enable seen 0: re-armed ...
+    assert not core.rearm_needed
+    core.bus_fault("interface down")  # ... then the bus goes: that re-enable no longer counts
+    assert core.state is State.SAFE and core.rearm_needed
+    _, t = run(core, bench, 21, t0=t, gear=2, enable=True)
+    assert core.state is not State.ACTIVE
+    _, t = run(core, bench, 21, t0=t, gear=2, enable=False)
+    run(core, bench, 21, t0=t, gear=2, enable=True)
+    assert core.state is State.ACTIVE
+
+
+def test_a_one_tick_plausibility_window_is_still_judged():
+    cfg = load_config(REPO / "configs" / "gearbox.yaml", ["frames.position.plausibility_window_ms=1.0"])
+    assert make_core(cfg)._pl_n == 2

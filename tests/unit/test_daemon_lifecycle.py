@@ -559,3 +559,12 @@ def test_reload_requests_while_loading_read_the_file_again_and_a_swap_waits_out_
     assert life.poll_reload(core, 1.0) is None and life.job is not None  # the second request: loaded again
     assert poll_until_rig() is not first
     assert life.poll_reload(core, 1.0) is None and life.job is None and not life.reload_pending
+
+
+def test_a_reload_that_changes_only_the_bus_retry_settings_rebuilds_the_link():
+    from hil_runtime.daemon import _Rig
+
+    base = _Rig(load_config(CONFIG)).bus_settings()
+    for key, value in (("fail_ticks", "3"), ("retry_initial_s", "0.2"), ("retry_max_s", "9.0")):
+        assert _Rig(load_config(CONFIG, [f"bus.{key}={value}"])).bus_settings() != base, key
+    assert _Rig(load_config(CONFIG)).bus_settings() == base

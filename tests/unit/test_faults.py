@@ -443,3 +443,18 @@ def test_faults_combine_duplicates_go_through_the_delay_line_in_order():
     clean = Run(cfg_with([])).run(40)
     expected = [d for k, f in enumerate(clean.per_tick) for d in (f * 2 if 10 <= k < 30 else f)]
     assert r.flat() == expected  # every frame, twice, in order, none released early
+
+
+def test_out_of_range_fault_values_are_clamped_not_fatal():
+    # a stuck value beyond the DBC's +-30 mm: the frame carries the range's end (sim-ecu never dies)
+    v = Run(cfg_with([{"kind": "stuck_sensor", "start_s": 0.010, "value_mm": 40.0}])).run(20)
+    assert positions(v)[10:] == [pytest.approx(30e-3, abs=1e-9)] * 10
+    # a total supply loss (target at or below atmosphere): the line just above atmosphere
+    loss = Run(cfg_with([{"kind": "supply_drop", "start_s": 0.005, "target_kpa": 50.0}])).run(20)
+    p_atm = loss.ecu.plant.params.p_atm
+    assert loss.ecu.plant.supply_pa == pytest.approx(1.0001 * p_atm)
+    measured = loss.decode(loss.per_tick[-1][0])["SupplyPressure"] * 1e3
+    assert measured == pytest.approx(p_atm, abs=5e3)
+    # above the SupplyPressure signal's range: refused when the config is loaded
+    with pytest.raises(ConfigError, match=r"target_kpa: 2500.0 out of range, must be <= 2000.0 kPa"):
+        cfg_with([{"kind": "supply_drop", "start_s": 0.005, "target_kpa": 2500.0}])
