@@ -315,19 +315,13 @@ class RuntimeCore:
             if self.observer_started:
                 self._goto(State.READY, "first valid position")
         elif s is State.READY:
-            if not pos_fresh:
-                self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
-            elif supply_low:
-                self._goto(State.SAFE, "supply low")
-            elif implausible:
-                self._goto(State.SAFE, self._implausible_reason())
+            reason = self._input_fault(pos_fresh, supply_low, implausible)
+            if reason is not None:
+                self._goto(State.SAFE, reason)
         elif s is State.ACTIVE:
-            if not pos_fresh:
-                self._goto(State.SAFE, "position stale" if not self.sensor_fault else "sensor fault")
-            elif supply_low:
-                self._goto(State.SAFE, "supply low")
-            elif implausible:
-                self._goto(State.SAFE, self._implausible_reason())
+            reason = self._input_fault(pos_fresh, supply_low, implausible)
+            if reason is not None:
+                self._goto(State.SAFE, reason)
             elif not sp_fresh:
                 self._goto(State.SAFE, "setpoint stale")
             elif not self.enable:
@@ -354,6 +348,16 @@ class RuntimeCore:
                 self.command[:] = cmd
                 return
         self.command[:] = self.safe_command
+
+    def _input_fault(self, pos_fresh: bool, supply_low: bool, implausible: bool) -> str | None:
+        """Why READY / ACTIVE must go SAFE on the measurement side this tick (None: it need not)."""
+        if not pos_fresh:
+            return "sensor fault" if self.sensor_fault else "position stale"
+        if supply_low:
+            return "supply low"
+        if implausible:
+            return self._implausible_reason()
+        return None
 
     def tx(self) -> list[tuple[int, bytes]]:
         """Frames to send this tick: command always, status and estimate at their rates."""

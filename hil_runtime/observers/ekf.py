@@ -404,12 +404,21 @@ def ekf_core(c: tuple, qrate: tuple, flow_rel: float, tau_model: float, bounds: 
              x: np.ndarray, P: np.ndarray, cc: np.ndarray, A: np.ndarray, work: np.ndarray, tmp: np.ndarray,
              u1: float, u2: float, dt: float, z: float, has_z: bool) -> None:
     """One step of :class:`GearboxEKF` after the valve model: predict over ``dt`` (when > 0) with
-    the saturated openings ``u1``, ``u2``, then, when ``has_z``, the scalar position update with
+    the openings ``u1``, ``u2``, then, when ``has_z``, the scalar position update with
     ``z``, then the state bounds; ``x``, ``P``, ``cc`` in place.
 
     Plain floats and preallocated arrays only, so that :mod:`._jit` can compile this very
     function with numba (the struct/ndarray helpers below are swapped for loops there).
+    ``u1``, ``u2`` are the valve model's openings, saturated to [0, 1] here (NaN: 0).
     """
+    if not u1 > 0.0:  # gm._sat
+        u1 = 0.0
+    elif u1 > 1.0:
+        u1 = 1.0
+    if not u2 > 0.0:
+        u2 = 0.0
+    elif u2 > 1.0:
+        u2 = 1.0
     p1, p2, m1, m2, xp, v = _unpack6(x)
     pc, mc, vc = _unpack3(cc)
     if dt > 0.0:
@@ -701,17 +710,10 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
         ue = self.valves.out_f
         u1 = ue[0]
         u2 = ue[1]
-        if not u1 > 0.0:  # gm._sat
-            u1 = 0.0
-        elif u1 > 1.0:
-            u1 = 1.0
-        if not u2 > 0.0:
-            u2 = 0.0
-        elif u2 > 1.0:
-            u2 = 1.0
         dt = float(dt_s)
         if not dt > 0.0:  # no time step: P += Q(dt) here, the core skips the predict
-            np.add(P, process_noise(self.params, self.x, (u1, u2), dt, np.array(self._qrate)), out=P)
+            np.add(P, process_noise(self.params, self.x, (gm._sat(u1), gm._sat(u2)), dt, np.array(self._qrate)),
+                   out=P)
         has_z = z is not None
         self._core(c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau, self.x, P,
                    self.cc, self._A, self._work, self._tmp, u1, u2, dt, float(z) if has_z else 0.0, has_z)

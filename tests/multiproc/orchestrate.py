@@ -20,6 +20,18 @@ import time
 from pathlib import Path
 
 
+def stop_all(procs: dict, result: dict) -> None:
+    """SIGTERM each process still running, in order; its exit status (or "killed" after 30 s) into result."""
+    for name, p in procs.items():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+        try:
+            result[name] = p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            result[name] = "killed"
+
+
 def main() -> int:
     out = Path(sys.argv[1])
     scenario = sys.argv[2]
@@ -56,14 +68,7 @@ def main() -> int:
             hil.send_signal(signal.SIGTERM)
         result["supervise"] = sup.wait(timeout=120)
     finally:
-        for name, p in (("hil-runtime", hil), ("sim-ecu", ecu)):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-            try:
-                result[name] = p.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                result[name] = "killed"
+        stop_all({"hil-runtime": hil, "sim-ecu": ecu}, result)
         for fh in logs.values():
             fh.close()
     result["logs"] = {n: (out / f"{n}.log").read_text()[-4000:] for n in logs}

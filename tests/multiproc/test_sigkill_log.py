@@ -30,6 +30,8 @@ from pathlib import Path
 import can
 import pytest
 
+from .orchestrate import stop_all as _stop  # SIGTERM what still runs, collect the exit statuses
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "gearbox.yaml"
 BUS = ["--set", "bus.interface=udp_multicast", "--set", "bus.channel=239.74.163.2"]
@@ -178,17 +180,6 @@ def _start(out: Path, name: str, args: list[str], logs: dict) -> subprocess.Pope
     fh = open(out / f"{name}.log", "w")  # noqa: SIM115
     logs[name] = fh
     return subprocess.Popen([sys.executable, *args], stdout=fh, stderr=subprocess.STDOUT)
-
-
-def _stop(procs: dict, result: dict) -> None:
-    for name, p in procs.items():
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-        try:
-            result[name] = p.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            result[name] = "killed"
 
 
 def _wait_for(pred, timeout: float) -> bool:
