@@ -254,3 +254,6 @@ plant:
     # --- numerics
     integration_step_s: 5.0e-5 # s; fixed internal step: symplectic Euler (mechanics) + explicit Euler
                                #   (chamber mass/energy); ~0.02-0.05 mm / 0.02 bar from a 5 us reference
+    # --- substep loop: numba-compiled when installed (pip install 'hil-runtime[jit]'), else pure Python;
+    #     the same source and bit-identical trajectories (tests/unit/test_plant_jit.py), ~10x faster per advance
+    jit: auto                  # auto | numba (fail without it) | python

@@ -30,7 +30,7 @@ from sim_ecu.ecu import EcuCore
 from .core import RuntimeCore
 from .framelog import FrameLog
 from .recorder import Recorder, build_report
-from .rt import drain
+from .rt import MAX_FRAMES_PER_TICK, drain
 from .scenario import Scenario, Supervisor, setpoint_choices
 
 
@@ -53,9 +53,37 @@ def gear_names(config: Any) -> dict[int, str]:
     return {v: k for k, v in setpoint_choices(config.db, sp.message, sp.signal).items()}
 
 
+class _Frame(can.Message):
+    """A :class:`can.Message` whose deep copy (the virtual bus makes one per receiving handle)
+    skips :mod:`copy`'s generic machinery: the same plain :class:`can.Message` that
+    ``Message.__deepcopy__`` builds, with the payload copied by ``bytearray()`` (a third of
+    the cost; the SIL sends ~2.5 frames per tick)."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> can.Message:
+        return can.Message(
+            timestamp=self.timestamp, arbitration_id=self.arbitration_id, is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame, is_error_frame=self.is_error_frame,
+            channel=self.channel if self.channel is None else copy.deepcopy(self.channel, memo), dlc=self.dlc,
+            data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx, bitrate_switch=self.bitrate_switch,
+            error_state_indicator=self.error_state_indicator)
+
+
+def _drain(bus: can.BusABC, out: list) -> list:
+    """:func:`~hil_runtime.rt.drain` of a virtual bus handle, reading exactly the frames its queue
+    holds (one thread: none can arrive meanwhile), so no ``recv`` ends empty (an exception
+    inside ``queue.get``); the same frames, in the same order."""
+    n = bus.queue.qsize()
+    if n == 0:
+        out.clear()
+        return out
+    return drain(bus, out, max_frames=min(n, MAX_FRAMES_PER_TICK))
+
+
 def _send(bus: can.BusABC, frames: list[tuple[int, bytes]], t_s: float, flog: FrameLog | None) -> None:
     for fid, data in frames:
-        msg = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t_s)
+        msg = _Frame(arbitration_id=fid, data=data, is_extended_id=False, timestamp=t_s)
         bus.send(msg)
         if flog is not None:
             # every frame on this bus is sent by one of the three nodes: log it once, at send
@@ -94,10 +122,10 @@ def run_sil(config: Any, scenario: Scenario, out_dir: str | Path | None, *, seed
     try:
         for k in range(n_ticks):
             t = k * dt
-            _send(ecu_bus, ecu.step(t, drain(ecu_bus, buf_ecu)), t, flog)
+            _send(ecu_bus, ecu.step(t, _drain(ecu_bus, buf_ecu)), t, flog)
             _send(bench_bus, sup.step(t), t, flog)
             t0 = perf()
-            frames = drain(hil_bus, buf_hil)
+            frames = _drain(hil_bus, buf_hil)
             core.rx(t, frames)
             t1 = perf()
             core.observe()

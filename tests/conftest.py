@@ -7,7 +7,7 @@ import pytest
 
 @pytest.fixture(scope="session", autouse=True)
 def _jit_warm():
-    """Compile (or load) the EKF's numba kernel once, in this process, before any test.
+    """Compile (or load) the EKF's and the plant's numba kernels once, in this process, before any test.
 
     The multi-process tests start daemons that build the kernel at start-up; with numba's
     on-disk cache written here they load it in about a second instead of compiling it while a
@@ -20,8 +20,10 @@ def _jit_warm():
         return
     try:
         from hil_runtime.observers import _jit
+        from sim_ecu.plants import _jit as _plant_jit
 
         _jit.build()
+        _plant_jit.build()  # (sim-ecu's plant kernel: the same reason)
     except ImportError:
         pass
     yield

@@ -62,3 +62,5 @@ plant:
     # --- numerics
     integration_step_s: 5.0e-5 # s; fixed internal step: symplectic Euler (mechanics) + explicit Euler
                                #   (chamber mass/energy); ~0.02-0.05 mm / 0.02 bar from a 5 us reference
+    jit: auto                  # auto | numba (fail without it) | python: the substep loop compiled by numba
+                               #   (the same trajectories bit for bit, tests/unit/test_plant_jit.py)

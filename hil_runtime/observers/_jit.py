@@ -17,21 +17,15 @@ caller falls back to the pure-Python kernel.
 
 from __future__ import annotations
 
-import hashlib
-import types
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from ..jitutil import cache_dir
+from ..jitutil import rebuild as _rebuild
+
 _BUILT: dict[str, Callable] = {}
-
-
-def _rebuild(f: Callable, njit: Callable, **globs: Any) -> Callable:
-    """``f``'s code with some of its globals replaced, compiled by ``njit``."""
-    g = dict(f.__globals__)
-    g.update(globs)
-    return njit(types.FunctionType(f.__code__, g, f.__name__, f.__defaults__, f.__closure__))
 
 
 def _helpers(njit: Callable) -> dict[str, Callable]:
@@ -124,22 +118,26 @@ def build() -> dict[str, Callable]:
         return _BUILT
     import numba  # noqa: F401 - ImportError is the caller's signal to stay on pure Python
 
-    from .. import physics
     from . import ekf
     from . import gearbox_model as gm
 
-    # numba checks a cached kernel only against the file of the function it compiled; the
-    # kernel also inlines the other modules' code and constants, so the cache lives in a
-    # directory named by a hash of all of them: an edit of any never loads a stale build
-    digest = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (ekf, gm, physics)) +
-                            Path(__file__).read_bytes()).hexdigest()[:16]
-    saved = numba.config.CACHE_DIR
-    base = saved or str(Path(__file__).resolve().parent / "__pycache__")
-    numba.config.CACHE_DIR = str(Path(base) / f"hil-ekf-{digest}")
-    try:
+    with kernel_cache(numba):
         return _compile(numba, ekf, gm)
-    finally:
-        numba.config.CACHE_DIR = saved
+
+
+def kernel_cache(numba: Any) -> Any:
+    """numba's cache directory for the EKF's kernels (this module's and ekf.address_kernel's).
+
+    numba checks a cached kernel only against the file of the function it compiled; the
+    kernel also inlines the other modules' code and constants, so the cache lives in a
+    directory named by a hash of all of them: an edit of any never loads a stale build.
+    """
+    from .. import jitutil, physics
+    from . import ekf
+    from . import gearbox_model as gm
+
+    files = [m.__file__ for m in (ekf, gm, physics, jitutil)] + [__file__]
+    return cache_dir(numba, "hil-ekf", files, Path(__file__).resolve().parent / "__pycache__")
 
 
 def _compile(numba: Any, ekf: Any, gm: Any) -> dict[str, Callable]:

@@ -52,12 +52,17 @@ Model
   substep history), plus Gaussian noise ``sensor_noise_m`` from ``self.rng``, then
   quantised to ``sensor_resolution_m`` (0 switches quantisation off).
 
-Pure Python floats and :mod:`math` in the inner loop, state in locals, no allocation
-per substep: ``advance(0.001, u)`` must be many times faster than real time.
+Pure Python floats and :mod:`math` in the inner loop (:func:`advance_kernel`), state in
+locals, no allocation per substep: ``advance(0.001, u)`` must be many times faster than
+real time. With numba installed (``pip install 'hil-runtime[jit]'``, param ``jit``) that
+same function runs compiled (:mod:`sim_ecu.plants._jit`): the same floats, bit for bit
+(tests/unit/test_plant_jit.py); ``advance(0.001, u)`` then takes ~4-5 us instead of ~50 us
+(most of it the Python around the kernel; the 20 substeps themselves ~1.7 us).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -66,6 +71,7 @@ import numpy as np
 
 from hil_runtime import physics
 from hil_runtime.params import param
+from hil_runtime.physics import signed_mass_flow
 
 from .base import Plant
 
@@ -74,6 +80,8 @@ _KAPPA = physics.KAPPA_AIR
 _CV = physics.CV_AIR
 _CP = physics.CP_AIR
 _INF = math.inf
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -181,6 +189,10 @@ class GearboxPlantParams:
     integration_step_s: float = param(5e-5, unit="s", min=1e-7, max=1e-3,
                                       doc="fixed internal step; 50 us resolves the ~0.3 ms pneumatic and ~1.3 ms mechanical "
                                           "time constants (convergence checked against 5 us) at ~10 us per substep")
+    jit: str = param("auto", choices=("auto", "numba", "python"),
+                     doc="the substep loop (advance_kernel): numba-compiled (pip install 'hil-runtime[jit]'; compiled or "
+                         "loaded from numba's cache and warmed up when the plant is built) or pure Python, the same "
+                         "floats either way; auto: numba when installed")
 
     def __post_init__(self) -> None:
         problems = []
@@ -202,6 +214,355 @@ class GearboxPlantParams:
             raise ValueError("; ".join(problems))
 
 
+def kernel_constants(p: GearboxPlantParams, supply_pa: float, h: float) -> tuple:
+    """The constants :func:`advance_kernel` unpacks, for substep ``h`` at supply ``supply_pa``."""
+    xlo = p.x_low
+    xhi = p.x_high
+    a1 = p.area_1
+    a2 = p.area_2
+    ac = p.area_c
+    mm = p.mass_mp
+    mf = p.mass_fp
+    mtot = mm + mf
+    v1d = p.v1_dead
+    v2d = p.v2_dead
+    vcd = p.vc_dead
+    psup = supply_pa
+    tsup = p.t_sup
+    patm = p.p_atm
+    tamb = p.t_amb
+    cin = p.c_in
+    cex = p.c_ex
+    bv = p.b_valve
+    cfeed = p.c_feed
+    bfeed = p.b_feed
+    ramp_rate = h / p.valve_ramp_s if p.valve_ramp_s > 0.0 else 2.0
+    fs_m = p.mp_f_static
+    fc_m = p.mp_f_coulomb
+    inv_vs2 = 1.0 / (p.mp_v_stribeck * p.mp_v_stribeck)
+    dfs_m = fs_m - fc_m
+    fc_f = p.fp_f_coulomb
+    fs_c = fs_m + fc_f
+    fc_c = fc_m + fc_f
+    # implicit viscous friction divisors
+    visc_m = 1.0 / (1.0 + h * p.mp_viscous / mm)
+    visc_f = 1.0 / (1.0 + h * p.fp_viscous / mf)
+    visc_c = 1.0 / (1.0 + h * (p.mp_viscous + p.fp_viscous) / mtot)
+    hm = h / mm
+    hf = h / mf
+    hc = h / mtot
+    vst = p.stick_velocity_m_s
+    e_s = p.restitution_stop
+    e_c = p.restitution_contact
+    v_rest = p.rest_velocity_m_s
+    ha1h = p.ha_1 * h
+    ha2h = p.ha_2 * h
+    hach = p.ha_c * h
+    k1 = _KAPPA - 1.0
+    hk = 0.5 * _KAPPA  # p dV along the isentrope to 2nd order
+    cp = _CP
+    inv_cv = 1.0 / _CV
+    cp_tsup = cp * tsup
+    cp_tamb = cp * tamb
+    fatm = patm * (a1 - a2)
+    fatm_c = patm * ac
+    frac_mf = mf / mtot
+    frac_mm = mm / mtot
+    return (xlo, xhi, a1, a2, ac, v1d, v2d, vcd, psup, tsup, patm, tamb, cin, cex, bv, cfeed, bfeed, ramp_rate,
+            fs_m, fc_m, inv_vs2, dfs_m, fc_f, fs_c, fc_c, visc_m, visc_f, visc_c, hm, hf, hc, vst, e_s, e_c,
+            v_rest, ha1h, ha2h, hach, k1, hk, cp, inv_cv, cp_tsup, cp_tamb, fatm, fatm_c, frac_mf, frac_mm, h)
+
+
+def advance_kernel(c: tuple, k: int, k_due: int, n: int, t0: float, hist_t, hist_x, hist_n: int, hi: int,
+                   x: float, v: float, xf: float, vf: float, m1: float, u1s: float, m2: float, u2s: float,
+                   mc: float, ucs: float, o1: float, o2: float, tg1: float, tg2: float, te1: float, te2: float) -> tuple:
+    """Substeps ``k .. n-1`` of an ``advance`` (substep ``j`` starts at ``t0 + j h``): the plant's inner loop.
+
+    Plain floats and :mod:`math` only, so that :mod:`sim_ecu.plants._jit` compiles this very
+    function with numba (``jit`` param); the pure-Python plant runs it as it is. ``c`` is
+    :func:`kernel_constants`; ``hist_t``/``hist_x`` the sensor history ring (lists, or
+    float arrays for numba), written in place. The valve dead-time events stay with the
+    caller (their queues are Python lists): before any substep ``j != k_due`` at which an
+    event is due (``t >= te - 1e-12``) the kernel returns early, and the caller applies the
+    events and calls again with ``k = k_due = j``. Returns ``(j, x, v, xf, vf, m1, u1s, m2,
+    u2s, mc, ucs, o1, o2, hi)`` with ``j == n`` when all substeps are done.
+    """
+    (xlo, xhi, a1, a2, ac, v1d, v2d, vcd, psup, tsup, patm, tamb, cin, cex, bv, cfeed, bfeed, ramp_rate, fs_m,
+     fc_m, inv_vs2, dfs_m, fc_f, fs_c, fc_c, visc_m, visc_f, visc_c, hm, hf, hc, vst, e_s, e_c, v_rest, ha1h,
+     ha2h, hach, k1, hk, cp, inv_cv, cp_tsup, cp_tamb, fatm, fatm_c, frac_mf, frac_mm, h) = c
+    flow = signed_mass_flow
+    exp = math.exp
+    gap_tol = 1e-12
+    vol1 = v1d + a1 * (x - xlo)
+    vol2 = v2d + a2 * (xhi - x)
+    volc = vcd + ac * (xhi - xf)
+    for j in range(k, n):
+        t = t0 + j * h
+        if j != k_due and (t >= te1 - 1e-12 or t >= te2 - 1e-12):
+            return j, x, v, xf, vf, m1, u1s, m2, u2s, mc, ucs, o1, o2, hi
+        # ---------------- valves: opening ramp (the dead-time events: the caller)
+        if o1 != tg1:
+            if o1 < tg1:
+                o1 += ramp_rate
+                if o1 > tg1:
+                    o1 = tg1
+            else:
+                o1 -= ramp_rate
+                if o1 < tg1:
+                    o1 = tg1
+        if o2 != tg2:
+            if o2 < tg2:
+                o2 += ramp_rate
+                if o2 > tg2:
+                    o2 = tg2
+            else:
+                o2 -= ramp_rate
+                if o2 < tg2:
+                    o2 = tg2
+
+        # ---------------- chamber states
+        p1 = k1 * u1s / vol1
+        p2 = k1 * u2s / vol2
+        pc = k1 * ucs / volc
+        T1 = u1s * inv_cv / m1
+        T2 = u2s * inv_cv / m2
+        Tc = ucs * inv_cv / mc
+
+        # ---------------- mechanics: separate free velocities with friction
+        fm = p1 * a1 - p2 * a2 - fatm
+        ff = fatm_c - pc * ac
+        # MP: Karnopp + Stribeck + viscous
+        if -vst < v < vst:
+            if -fs_m <= fm <= fs_m:
+                vm1 = 0.0
+            elif fm > 0.0:
+                vm1 = (v + hm * (fm - fs_m)) * visc_m
+            else:
+                vm1 = (v + hm * (fm + fs_m)) * visc_m
+        elif v > 0.0:
+            vm1 = (v + hm * (fm - fc_m - dfs_m * exp(-v * v * inv_vs2))) * visc_m
+            if vm1 < 0.0:  # crosses zero: reverses only if the force beats breakaway
+                vm1 = (v + hm * (fm + fs_m)) * visc_m
+                if vm1 > 0.0:
+                    vm1 = 0.0
+        else:
+            vm1 = (v + hm * (fm + fc_m + dfs_m * exp(-v * v * inv_vs2))) * visc_m
+            if vm1 > 0.0:
+                vm1 = (v + hm * (fm - fs_m)) * visc_m
+                if vm1 < 0.0:
+                    vm1 = 0.0
+        # FP: Coulomb + viscous (static = Coulomb)
+        if -vst < vf < vst:
+            if -fc_f <= ff <= fc_f:
+                vf1 = 0.0
+            elif ff > 0.0:
+                vf1 = (vf + hf * (ff - fc_f)) * visc_f
+            else:
+                vf1 = (vf + hf * (ff + fc_f)) * visc_f
+        elif vf > 0.0:
+            vf1 = (vf + hf * (ff - fc_f)) * visc_f
+            if vf1 < 0.0:
+                vf1 = (vf + hf * (ff + fc_f)) * visc_f
+                if vf1 > 0.0:
+                    vf1 = 0.0
+        else:
+            vf1 = (vf + hf * (ff + fc_f)) * visc_f
+            if vf1 > 0.0:
+                vf1 = (vf + hf * (ff - fc_f)) * visc_f
+                if vf1 < 0.0:
+                    vf1 = 0.0
+        # resting contact with stops (velocity level)
+        if vm1 < 0.0:
+            if x <= xlo:
+                vm1 = 0.0
+        elif vm1 > 0.0 and x >= xhi:
+            vm1 = 0.0
+        if vf1 < 0.0:
+            if xf <= 0.0:
+                vf1 = 0.0
+        elif vf1 > 0.0 and xf >= xhi:
+            vf1 = 0.0
+        # resting MP-FP contact: free motions would penetrate -> one body
+        if vm1 > vf1 and xf - x <= gap_tol:
+            vc = frac_mm * v + frac_mf * vf
+            fsum = fm + ff
+            if -vst < vc < vst:
+                if -fs_c <= fsum <= fs_c:
+                    vc1 = 0.0
+                elif fsum > 0.0:
+                    vc1 = (vc + hc * (fsum - fs_c)) * visc_c
+                else:
+                    vc1 = (vc + hc * (fsum + fs_c)) * visc_c
+            elif vc > 0.0:
+                vc1 = (vc + hc * (fsum - fc_c - dfs_m * exp(-vc * vc * inv_vs2))) * visc_c
+                if vc1 < 0.0:
+                    vc1 = (vc + hc * (fsum + fs_c)) * visc_c
+                    if vc1 > 0.0:
+                        vc1 = 0.0
+            else:
+                vc1 = (vc + hc * (fsum + fc_c + dfs_m * exp(-vc * vc * inv_vs2))) * visc_c
+                if vc1 > 0.0:
+                    vc1 = (vc + hc * (fsum - fs_c)) * visc_c
+                    if vc1 < 0.0:
+                        vc1 = 0.0
+            if vc1 > 0.0:
+                if x >= xhi or xf >= xhi:
+                    vc1 = 0.0
+            elif vc1 < 0.0 and (xf <= 0.0 or x <= xlo):
+                vc1 = 0.0
+            vm1 = vc1
+            vf1 = vc1
+            coupled = True
+            xn = x + h * vc1
+            xfn = xn if xf - x <= 0.0 else xf + h * vc1
+        else:
+            coupled = False
+            xn = x + h * vm1
+            xfn = xf + h * vf1
+        # ---------------- impacts (events within the step, penetration mirrored)
+        if xn > xfn:
+            d = xn - xfn
+            rel = vm1 - vf1
+            e = e_c if v - vf > v_rest else 0.0  # approach speed at step start
+            j = (1.0 + e)
+            vm1 -= j * frac_mf * rel
+            vf1 += j * frac_mm * rel
+            xn -= j * frac_mf * d
+            xfn += j * frac_mm * d
+        if xn < xlo:
+            if v < -v_rest:
+                xn = xlo + e_s * (xlo - xn)
+                vm1 = -e_s * vm1
+            else:
+                xn = xlo
+                vm1 = 0.0
+        elif xn > xhi:
+            if v > v_rest:
+                xn = xhi - e_s * (xn - xhi)
+                vm1 = -e_s * vm1
+            else:
+                xn = xhi
+                vm1 = 0.0
+        if xfn < 0.0:
+            if vf < -v_rest:
+                xfn = -e_s * xfn
+                vf1 = -e_s * vf1
+            else:
+                xfn = 0.0
+                vf1 = 0.0
+                if coupled:  # slow pair lands on the shoulder: the MP stops with it
+                    xn = 0.0
+                    vm1 = 0.0
+        elif xfn > xhi:
+            if vf > v_rest:
+                xfn = xhi - e_s * (xfn - xhi)
+                vf1 = -e_s * vf1
+            else:
+                xfn = xhi
+                vf1 = 0.0
+        if xn > xfn:  # a second event in the same step (rare): make them touch
+            if xfn <= 0.0:
+                xn = xfn
+            elif xn >= xhi:
+                xfn = xn
+            else:
+                xn = xfn = frac_mm * xn + frac_mf * xfn
+            vm1 = vf1 = frac_mm * vm1 + frac_mf * vf1
+
+        # ---------------- pneumatics: explicit Euler of mass and internal energy
+        nvol1 = v1d + a1 * (xn - xlo)
+        nvol2 = v2d + a2 * (xhi - xn)
+        nvolc = vcd + ac * (xhi - xfn)
+        # chamber 1
+        dm = 0.0
+        dh = 0.0
+        if o1 > 0.0:
+            q = flow(psup, tsup, p1, T1, o1 * cin, bv)
+            dm = q
+            dh = cp_tsup * q if q > 0.0 else cp * T1 * q
+        if o1 < 1.0:
+            q = flow(p1, T1, patm, tamb, (1.0 - o1) * cex, bv)
+            dm -= q
+            dh -= cp * T1 * q if q > 0.0 else cp_tamb * q
+        m1 += h * dm
+        dv = nvol1 - vol1
+        u1s += h * dh + ha1h * (tamb - T1) - p1 * dv * (1.0 - hk * dv / vol1)
+        # chamber 2
+        dm = 0.0
+        dh = 0.0
+        if o2 > 0.0:
+            q = flow(psup, tsup, p2, T2, o2 * cin, bv)
+            dm = q
+            dh = cp_tsup * q if q > 0.0 else cp * T2 * q
+        if o2 < 1.0:
+            q = flow(p2, T2, patm, tamb, (1.0 - o2) * cex, bv)
+            dm -= q
+            dh -= cp * T2 * q if q > 0.0 else cp_tamb * q
+        m2 += h * dm
+        dv = nvol2 - vol2
+        u2s += h * dh + ha2h * (tamb - T2) - p2 * dv * (1.0 - hk * dv / vol2)
+        # control chamber: fixed restriction to supply
+        q = flow(psup, tsup, pc, Tc, cfeed, bfeed)
+        mc += h * q
+        dv = nvolc - volc
+        ucs += h * (cp_tsup * q if q > 0.0 else cp * Tc * q) + hach * (tamb - Tc) - pc * dv * (1.0 - hk * dv / volc)
+
+        x = xn
+        v = vm1
+        xf = xfn
+        vf = vf1
+        vol1 = nvol1
+        vol2 = nvol2
+        volc = nvolc
+        # sensor history
+        hi += 1
+        if hi == hist_n:
+            hi = 0
+        hist_t[hi] = t + h
+        hist_x[hi] = x
+    return n, x, v, xf, vf, m1, u1s, m2, u2s, mc, ucs, o1, o2, hi
+
+
+def history_at(ht, hx, n: int, i: int, t_q: float) -> float:
+    """The position history's value at time ``t_q``: ring ``ht``/``hx`` of ``n`` substep
+    samples, newest at ``i``; linear interpolation, before the history starts the oldest
+    value. (Compiled with :func:`advance_kernel` in the numba build.)"""
+    if ht[i] <= t_q:
+        return hx[i]
+    for _ in range(n - 1):
+        j = i - 1 if i > 0 else n - 1
+        tj = ht[j]
+        if tj == -_INF:
+            return hx[j]
+        if tj <= t_q:
+            ti = ht[i]
+            w = (t_q - tj) / (ti - tj)
+            return hx[j] + w * (hx[i] - hx[j]) if w > 0.0 else hx[j]
+        i = j
+    return hx[i]
+
+
+_JIT_NOTED: list[str] = []
+
+
+def select_kernels(mode: str) -> tuple:
+    """``(advance_kernel, history_at)`` for ``jit`` mode ``mode``: these functions or their numba builds.
+
+    ``auto``: numba when importable (else pure Python, one log line); ``numba``: numba or a
+    ConfigError saying how to install it; ``python``: pure Python.
+    """
+    from hil_runtime import jitutil
+
+    from . import _jit
+
+    def build() -> tuple:
+        b = _jit.build()
+        return b["advance_kernel"], b["history_at"]
+
+    return jitutil.select(mode, build, (advance_kernel, history_at), key="plant.params.jit", what="plant",
+                          noted=_JIT_NOTED, log=log)
+
+
 class GearboxPlant(Plant):
     """Floating-piston gearbox actuator: two 3/2 solenoid valves, MP + FP, three chambers."""
 
@@ -214,9 +575,17 @@ class GearboxPlant(Plant):
         h = params.integration_step_s
         # enough history for the sensor delay even when advance() is called with dt_s < step
         self._hist_n = max(16, 4 * int(math.ceil(params.sensor_delay_s / h)) + 8)
-        self._hist_t = [0.0] * self._hist_n
-        self._hist_x = [0.0] * self._hist_n
+        # advance_kernel and history_at, or their numba builds (compiled and warmed up here)
+        self._kernel, self._history_at = select_kernels(params.jit)
+        if self._kernel is advance_kernel:  # lists are faster than arrays for CPython's float reads and writes
+            self._hist_t = [0.0] * self._hist_n
+            self._hist_x = [0.0] * self._hist_n
+        else:
+            self._hist_t = np.zeros(self._hist_n)
+            self._hist_x = np.zeros(self._hist_n)
         self._hist_i = 0
+        self._kargs_key: tuple[float, float] | None = None  # (dt_s, supply_pa) of the cached _kargs
+        self._kargs: tuple = ()
         self.supply_pa = float(params.p_sup)  # the supply line now (set_supply_pa: fault injection)
         self.truth.extra.update(
             supply_pressure_pa=self.supply_pa, fp_position_m=0.0, fp_velocity_m_s=0.0, control_pressure_pa=0.0, control_temperature_k=0.0,
@@ -306,6 +675,7 @@ class GearboxPlant(Plant):
             self._hist_x[i] = x
         self._hist_t[0] = 0.0
         self._hist_i = 0
+        self._kargs_key = None
         self._update_truth()
 
     def _schedule(self, i: int, u: float) -> None:
@@ -318,6 +688,21 @@ class GearboxPlant(Plant):
             pend.pop()
         pend.append((t_eff, u))
         self._cmd[i] = u
+
+    def _kernel_args(self, dt_s: float) -> tuple[tuple, int, float]:
+        """(kernel constants, substeps, substep) of an advance by ``dt_s``, cached while
+        ``dt_s`` and the supply pressure stay the same (the params are read at ``reset``)."""
+        key = (dt_s, self.supply_pa)
+        if key != self._kargs_key:
+            p = self.params
+            n = int(math.ceil(dt_s / p.integration_step_s - 1e-9))
+            if n < 1:
+                n = 1
+            h = dt_s / n
+            # floats, so that numba compiles one specialisation (exact: the params are floats)
+            self._kargs = (tuple(float(v) for v in kernel_constants(p, self.supply_pa, h)), n, h)
+            self._kargs_key = key
+        return self._kargs
 
     def advance(self, dt_s: float, u: Sequence[float]) -> None:
         u1 = float(u[0])
@@ -337,68 +722,7 @@ class GearboxPlant(Plant):
             self._schedule(1, u2)
         if not dt_s > 0.0:
             return
-        p = self.params
-        n = int(math.ceil(dt_s / p.integration_step_s - 1e-9))
-        if n < 1:
-            n = 1
-        h = dt_s / n
-
-        # ---- constants into locals
-        xlo = p.x_low
-        xhi = p.x_high
-        a1 = p.area_1
-        a2 = p.area_2
-        ac = p.area_c
-        mm = p.mass_mp
-        mf = p.mass_fp
-        mtot = mm + mf
-        v1d = p.v1_dead
-        v2d = p.v2_dead
-        vcd = p.vc_dead
-        psup = self.supply_pa
-        tsup = p.t_sup
-        patm = p.p_atm
-        tamb = p.t_amb
-        cin = p.c_in
-        cex = p.c_ex
-        bv = p.b_valve
-        cfeed = p.c_feed
-        bfeed = p.b_feed
-        ramp_rate = h / p.valve_ramp_s if p.valve_ramp_s > 0.0 else 2.0
-        fs_m = p.mp_f_static
-        fc_m = p.mp_f_coulomb
-        inv_vs2 = 1.0 / (p.mp_v_stribeck * p.mp_v_stribeck)
-        dfs_m = fs_m - fc_m
-        fc_f = p.fp_f_coulomb
-        fs_c = fs_m + fc_f
-        fc_c = fc_m + fc_f
-        # implicit viscous friction divisors
-        visc_m = 1.0 / (1.0 + h * p.mp_viscous / mm)
-        visc_f = 1.0 / (1.0 + h * p.fp_viscous / mf)
-        visc_c = 1.0 / (1.0 + h * (p.mp_viscous + p.fp_viscous) / mtot)
-        hm = h / mm
-        hf = h / mf
-        hc = h / mtot
-        vst = p.stick_velocity_m_s
-        e_s = p.restitution_stop
-        e_c = p.restitution_contact
-        v_rest = p.rest_velocity_m_s
-        ha1h = p.ha_1 * h
-        ha2h = p.ha_2 * h
-        hach = p.ha_c * h
-        k1 = _KAPPA - 1.0
-        hk = 0.5 * _KAPPA  # p dV along the isentrope to 2nd order
-        cp = _CP
-        inv_cv = 1.0 / _CV
-        cp_tsup = cp * tsup
-        cp_tamb = cp * tamb
-        fatm = patm * (a1 - a2)
-        fatm_c = patm * ac
-        frac_mf = mf / mtot
-        frac_mm = mm / mtot
-        gap_tol = 1e-12
-        flow = physics.signed_mass_flow
-        exp = math.exp
+        c, n, h = self._kernel_args(dt_s)
 
         # ---- state into locals
         x = self._x
@@ -418,17 +742,20 @@ class GearboxPlant(Plant):
         te2 = pend2[0][0] if pend2 else _INF
         hist_t = self._hist_t
         hist_x = self._hist_x
-        hist_n = self._hist_n
         hi = self._hist_i
         t0 = self.time_s
+        kernel = self._kernel
 
-        vol1 = v1d + a1 * (x - xlo)
-        vol2 = v2d + a2 * (xhi - x)
-        volc = vcd + ac * (xhi - xf)
-
-        for k in range(n):
+        k = 0
+        k_due = -1
+        while True:
+            (k, x, v, xf, vf, m1, u1s, m2, u2s, mc, ucs, o1, o2, hi) = kernel(
+                c, k, k_due, n, t0, hist_t, hist_x, self._hist_n, hi,
+                x, v, xf, vf, m1, u1s, m2, u2s, mc, ucs, o1, o2, tg1, tg2, te1, te2)
+            if k >= n:
+                break
+            # ---------------- valves: dead time events due at substep k (then the kernel ramps)
             t = t0 + k * h
-            # ---------------- valves: dead time events, then opening ramp
             if t >= te1 - 1e-12:
                 while pend1 and pend1[0][0] <= t + 1e-12:
                     tg1 = pend1.pop(0)[1]
@@ -437,225 +764,7 @@ class GearboxPlant(Plant):
                 while pend2 and pend2[0][0] <= t + 1e-12:
                     tg2 = pend2.pop(0)[1]
                 te2 = pend2[0][0] if pend2 else _INF
-            if o1 != tg1:
-                if o1 < tg1:
-                    o1 += ramp_rate
-                    if o1 > tg1:
-                        o1 = tg1
-                else:
-                    o1 -= ramp_rate
-                    if o1 < tg1:
-                        o1 = tg1
-            if o2 != tg2:
-                if o2 < tg2:
-                    o2 += ramp_rate
-                    if o2 > tg2:
-                        o2 = tg2
-                else:
-                    o2 -= ramp_rate
-                    if o2 < tg2:
-                        o2 = tg2
-
-            # ---------------- chamber states
-            p1 = k1 * u1s / vol1
-            p2 = k1 * u2s / vol2
-            pc = k1 * ucs / volc
-            T1 = u1s * inv_cv / m1
-            T2 = u2s * inv_cv / m2
-            Tc = ucs * inv_cv / mc
-
-            # ---------------- mechanics: separate free velocities with friction
-            fm = p1 * a1 - p2 * a2 - fatm
-            ff = fatm_c - pc * ac
-            # MP: Karnopp + Stribeck + viscous
-            if -vst < v < vst:
-                if -fs_m <= fm <= fs_m:
-                    vm1 = 0.0
-                elif fm > 0.0:
-                    vm1 = (v + hm * (fm - fs_m)) * visc_m
-                else:
-                    vm1 = (v + hm * (fm + fs_m)) * visc_m
-            elif v > 0.0:
-                vm1 = (v + hm * (fm - fc_m - dfs_m * exp(-v * v * inv_vs2))) * visc_m
-                if vm1 < 0.0:  # crosses zero: reverses only if the force beats breakaway
-                    vm1 = (v + hm * (fm + fs_m)) * visc_m
-                    if vm1 > 0.0:
-                        vm1 = 0.0
-            else:
-                vm1 = (v + hm * (fm + fc_m + dfs_m * exp(-v * v * inv_vs2))) * visc_m
-                if vm1 > 0.0:
-                    vm1 = (v + hm * (fm - fs_m)) * visc_m
-                    if vm1 < 0.0:
-                        vm1 = 0.0
-            # FP: Coulomb + viscous (static = Coulomb)
-            if -vst < vf < vst:
-                if -fc_f <= ff <= fc_f:
-                    vf1 = 0.0
-                elif ff > 0.0:
-                    vf1 = (vf + hf * (ff - fc_f)) * visc_f
-                else:
-                    vf1 = (vf + hf * (ff + fc_f)) * visc_f
-            elif vf > 0.0:
-                vf1 = (vf + hf * (ff - fc_f)) * visc_f
-                if vf1 < 0.0:
-                    vf1 = (vf + hf * (ff + fc_f)) * visc_f
-                    if vf1 > 0.0:
-                        vf1 = 0.0
-            else:
-                vf1 = (vf + hf * (ff + fc_f)) * visc_f
-                if vf1 > 0.0:
-                    vf1 = (vf + hf * (ff - fc_f)) * visc_f
-                    if vf1 < 0.0:
-                        vf1 = 0.0
-            # resting contact with stops (velocity level)
-            if vm1 < 0.0:
-                if x <= xlo:
-                    vm1 = 0.0
-            elif vm1 > 0.0 and x >= xhi:
-                vm1 = 0.0
-            if vf1 < 0.0:
-                if xf <= 0.0:
-                    vf1 = 0.0
-            elif vf1 > 0.0 and xf >= xhi:
-                vf1 = 0.0
-            # resting MP-FP contact: free motions would penetrate -> one body
-            if vm1 > vf1 and xf - x <= gap_tol:
-                vc = frac_mm * v + frac_mf * vf
-                fsum = fm + ff
-                if -vst < vc < vst:
-                    if -fs_c <= fsum <= fs_c:
-                        vc1 = 0.0
-                    elif fsum > 0.0:
-                        vc1 = (vc + hc * (fsum - fs_c)) * visc_c
-                    else:
-                        vc1 = (vc + hc * (fsum + fs_c)) * visc_c
-                elif vc > 0.0:
-                    vc1 = (vc + hc * (fsum - fc_c - dfs_m * exp(-vc * vc * inv_vs2))) * visc_c
-                    if vc1 < 0.0:
-                        vc1 = (vc + hc * (fsum + fs_c)) * visc_c
-                        if vc1 > 0.0:
-                            vc1 = 0.0
-                else:
-                    vc1 = (vc + hc * (fsum + fc_c + dfs_m * exp(-vc * vc * inv_vs2))) * visc_c
-                    if vc1 > 0.0:
-                        vc1 = (vc + hc * (fsum - fs_c)) * visc_c
-                        if vc1 < 0.0:
-                            vc1 = 0.0
-                if vc1 > 0.0:
-                    if x >= xhi or xf >= xhi:
-                        vc1 = 0.0
-                elif vc1 < 0.0 and (xf <= 0.0 or x <= xlo):
-                    vc1 = 0.0
-                vm1 = vc1
-                vf1 = vc1
-                coupled = True
-                xn = x + h * vc1
-                xfn = xn if xf - x <= 0.0 else xf + h * vc1
-            else:
-                coupled = False
-                xn = x + h * vm1
-                xfn = xf + h * vf1
-            # ---------------- impacts (events within the step, penetration mirrored)
-            if xn > xfn:
-                d = xn - xfn
-                rel = vm1 - vf1
-                e = e_c if v - vf > v_rest else 0.0  # approach speed at step start
-                j = (1.0 + e)
-                vm1 -= j * frac_mf * rel
-                vf1 += j * frac_mm * rel
-                xn -= j * frac_mf * d
-                xfn += j * frac_mm * d
-            if xn < xlo:
-                if v < -v_rest:
-                    xn = xlo + e_s * (xlo - xn)
-                    vm1 = -e_s * vm1
-                else:
-                    xn = xlo
-                    vm1 = 0.0
-            elif xn > xhi:
-                if v > v_rest:
-                    xn = xhi - e_s * (xn - xhi)
-                    vm1 = -e_s * vm1
-                else:
-                    xn = xhi
-                    vm1 = 0.0
-            if xfn < 0.0:
-                if vf < -v_rest:
-                    xfn = -e_s * xfn
-                    vf1 = -e_s * vf1
-                else:
-                    xfn = 0.0
-                    vf1 = 0.0
-                    if coupled:  # slow pair lands on the shoulder: the MP stops with it
-                        xn = 0.0
-                        vm1 = 0.0
-            elif xfn > xhi:
-                if vf > v_rest:
-                    xfn = xhi - e_s * (xfn - xhi)
-                    vf1 = -e_s * vf1
-                else:
-                    xfn = xhi
-                    vf1 = 0.0
-            if xn > xfn:  # a second event in the same step (rare): make them touch
-                if xfn <= 0.0:
-                    xn = xfn
-                elif xn >= xhi:
-                    xfn = xn
-                else:
-                    xn = xfn = frac_mm * xn + frac_mf * xfn
-                vm1 = vf1 = frac_mm * vm1 + frac_mf * vf1
-
-            # ---------------- pneumatics: explicit Euler of mass and internal energy
-            nvol1 = v1d + a1 * (xn - xlo)
-            nvol2 = v2d + a2 * (xhi - xn)
-            nvolc = vcd + ac * (xhi - xfn)
-            # chamber 1
-            dm = 0.0
-            dh = 0.0
-            if o1 > 0.0:
-                q = flow(psup, tsup, p1, T1, o1 * cin, bv)
-                dm = q
-                dh = cp_tsup * q if q > 0.0 else cp * T1 * q
-            if o1 < 1.0:
-                q = flow(p1, T1, patm, tamb, (1.0 - o1) * cex, bv)
-                dm -= q
-                dh -= cp * T1 * q if q > 0.0 else cp_tamb * q
-            m1 += h * dm
-            dv = nvol1 - vol1
-            u1s += h * dh + ha1h * (tamb - T1) - p1 * dv * (1.0 - hk * dv / vol1)
-            # chamber 2
-            dm = 0.0
-            dh = 0.0
-            if o2 > 0.0:
-                q = flow(psup, tsup, p2, T2, o2 * cin, bv)
-                dm = q
-                dh = cp_tsup * q if q > 0.0 else cp * T2 * q
-            if o2 < 1.0:
-                q = flow(p2, T2, patm, tamb, (1.0 - o2) * cex, bv)
-                dm -= q
-                dh -= cp * T2 * q if q > 0.0 else cp_tamb * q
-            m2 += h * dm
-            dv = nvol2 - vol2
-            u2s += h * dh + ha2h * (tamb - T2) - p2 * dv * (1.0 - hk * dv / vol2)
-            # control chamber: fixed restriction to supply
-            q = flow(psup, tsup, pc, Tc, cfeed, bfeed)
-            mc += h * q
-            dv = nvolc - volc
-            ucs += h * (cp_tsup * q if q > 0.0 else cp * Tc * q) + hach * (tamb - Tc) - pc * dv * (1.0 - hk * dv / volc)
-
-            x = xn
-            v = vm1
-            xf = xfn
-            vf = vf1
-            vol1 = nvol1
-            vol2 = nvol2
-            volc = nvolc
-            # sensor history
-            hi += 1
-            if hi == hist_n:
-                hi = 0
-            hist_t[hi] = t + h
-            hist_x[hi] = x
+            k_due = k
 
         # ---- write back
         self._x = x
@@ -704,24 +813,8 @@ class GearboxPlant(Plant):
     def delayed_position(self) -> float:
         """True MP position ``sensor_delay_s`` ago (linear interpolation in the substep history;
         before the history starts, the oldest value)."""
-        t_q = self.time_s - self.params.sensor_delay_s
-        ht = self._hist_t
-        hx = self._hist_x
-        n = self._hist_n
-        i = self._hist_i
-        if ht[i] <= t_q:
-            return hx[i]
-        for _ in range(n - 1):
-            j = i - 1 if i > 0 else n - 1
-            tj = ht[j]
-            if tj == -_INF:
-                return hx[j]
-            if tj <= t_q:
-                ti = ht[i]
-                w = (t_q - tj) / (ti - tj)
-                return hx[j] + w * (hx[i] - hx[j]) if w > 0.0 else hx[j]
-            i = j
-        return hx[i]
+        return self._history_at(self._hist_t, self._hist_x, self._hist_n, self._hist_i,
+                                self.time_s - self.params.sensor_delay_s)
 
     def _sensor(self, y: float, noise: float, resolution: float) -> float:
         """A reading of ``y``: Gaussian noise (sigma ``noise``, from the plant's rng), then quantised."""

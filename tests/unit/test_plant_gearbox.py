@@ -451,7 +451,10 @@ def test_advance_with_odd_dt_matches_whole_steps_closely():
 def test_defaults_are_self_consistent_and_documented():
     params = build(GearboxPlantParams, {}, "plant.params")
     for f in dataclasses.fields(GearboxPlantParams):
-        assert f.metadata["unit"], f.name
+        if f.metadata["choices"] is None:  # every quantity has a unit; a keyword switch (jit) has its choices
+            assert f.metadata["unit"], f.name
+        else:
+            assert f.default in f.metadata["choices"], f.name
         assert len(f.metadata["doc"]) > 10, f.name
     assert params.area_1 - params.area_2 < params.area_c < params.area_1
 

@@ -44,6 +44,7 @@ VM_SETS = {
     # the VM's emulated CPU does not match numba's on-disk cache of the host, and compiling the
     # EKF kernel under software emulation takes minutes: pure Python here (the JIT is tested on the host)
     "observer.params.jit": "python",
+    "plant.params.jit": "python",  # (the same for sim-ecu's plant kernel)
     # the position-plausibility check assumes the loop keeps its ticks: in the emulated VM the
     # daemon misses ~60 % of them (900 of 1471 at 100 Hz, measured) and position frames arrive in
     # bursts, so integrated velocity and measured displacement part by 10 mm and more in a healthy
