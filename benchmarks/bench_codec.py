@@ -29,7 +29,7 @@ DBC = ROOT / "dbc" / "gearbox.dbc"
 
 #: representative SI values per message (mid-range, non-trivial bit patterns).
 VALUES: dict[str, dict[str, float]] = {
-    "ActuatorPosition": {"SensorStatus": 0.0, "Position": -0.0123},
+    "ActuatorPosition": {"SensorStatus": 0.0, "Position": -0.0123, "SupplyPressure": 9.5e5},
     "ValveCommand": {"Solenoid1": 1.0, "Solenoid2": 0.0},
     "RuntimeStatus": {
         "State": 2.0, "TargetGear": 1.0, "PositionFresh": 1.0, "SetpointFresh": 1.0, "LoggingDegraded": 0.0,
@@ -77,7 +77,25 @@ def bench_message(db: codec.Database, name: str, fast: bool, calls: int, warmup:
         chk[i] = clock() - t0
         if reason is not None:
             raise SystemExit(f"{name}: frame {i} rejected ({reason.value}); benchmark invalid")
-    return {"encode": _stats(enc), "check": _stats(chk)}
+    # the daemon's in-place forms: encode into / check in a can_frame-like buffer at offset 8
+    buf = bytearray(16)
+    enc_in = [0] * calls
+    for i in range(warmup + calls):
+        t0 = clock()
+        tx.encode_into(values, buf, 8)
+        if i >= warmup:
+            enc_in[i - warmup] = clock() - t0
+    rx2 = codec.RxFrame(db, name, fast=fast)
+    bufs = [bytearray(8) + bytearray(f) for f in frames]
+    chk_at = [0] * calls
+    for i, b in enumerate(bufs):
+        t0 = clock()
+        reason = rx2.check_at(b, 8, len(b) - 8)
+        if i >= warmup:
+            chk_at[i - warmup] = clock() - t0
+        if reason is not None:
+            raise SystemExit(f"{name}: frame {i} rejected in place ({reason.value}); benchmark invalid")
+    return {"encode": _stats(enc), "check": _stats(chk), "encode_into": _stats(enc_in), "check_at": _stats(chk_at)}
 
 
 def main(argv: list[str] | None = None) -> int:

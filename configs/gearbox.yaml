@@ -24,6 +24,9 @@ bus:
 loop:
   rate_hz: 1000.0                 # Hz; seed 000 Table 1: the EKF still tracks at a 1 ms sample time, the linear KF fails N->L
   spin_us: 50.0                   # us; sleep until 50 us before each deadline, then busy-wait (DESIGN §7: p99 jitter <= 50 us)
+  phase_lock_us: 50.0             # us; each tick starts 50 us after the ECU's position frame arrived (the grid follows
+                                  # its receive times, <= 5 us per tick): receive -> send p99 204-238 us with 20-50 us
+                                  # vs 555-1110 us free-running (README "Measured"); 50 us leaves room for arrival jitter
 
 frames:
   # Control inputs: E2E profile 2 (CRC + alive counter), checked before use.

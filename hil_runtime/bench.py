@@ -518,12 +518,22 @@ def child_main(argv: list[str]) -> int:
 # --------------------------------------------------------------------------- loop: analysis (parent side)
 
 def read_tick_times(path: Path) -> np.ndarray:
+    return read_tick_columns(path)[0]
+
+
+def read_tick_columns(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Tick times (s), and where the CSV has them the scheduler's deadline index and lateness (µs)."""
     with open(path, newline="") as fh:
         rd = csv.reader(fh)
         header = next(rd)
         i = header.index("t_s")
-        t = [float(row[i]) for row in rd if row and row[i] != ""]
-    return np.asarray(t)
+        j = header.index("deadline") if "deadline" in header else None
+        m = header.index("late_us") if "late_us" in header else None
+        rows = [row for row in rd if row and row[i] != ""]
+    t = np.asarray([float(r[i]) for r in rows])
+    if j is None or m is None or any(r[j] == "" or r[m] == "" for r in rows):
+        return t, None, None
+    return t, np.asarray([float(r[j]) for r in rows]), np.asarray([float(r[m]) for r in rows])
 
 
 def deadline_indices(t: np.ndarray, dt: float) -> np.ndarray:
@@ -541,15 +551,25 @@ def deadline_indices(t: np.ndarray, dt: float) -> np.ndarray:
     return k
 
 
-def tick_timing(t: np.ndarray, dt: float, warmup: float, seconds: float) -> dict[str, Any]:
-    """Period error, lateness and skipped deadlines of the ticks in [warmup, warmup + seconds)."""
+def tick_timing(t: np.ndarray, dt: float, warmup: float, seconds: float, deadlines: np.ndarray | None = None,
+                late_us: np.ndarray | None = None) -> dict[str, Any]:
+    """Period error, lateness and skipped deadlines of the ticks in [warmup, warmup + seconds).
+
+    With the daemon's own ``deadlines`` (scheduler index per tick) and ``late_us`` (wake-up
+    minus deadline) these are taken as they are: a phase-locked grid moves, so deadlines
+    cannot be inferred from a fixed grid; without them, from ``floor(t / dt)``.
+    """
     sel = (t >= warmup) & (t < warmup + seconds)
     tw = t[sel]
     if tw.size < 2:
         return {"ticks": int(tw.size), "period_error_us": dist([]), "lateness_us": dist([]),
                 "missed": None, "missed_ratio": None}
-    k = deadline_indices(tw, dt)
-    lateness = np.clip(tw - k * dt, 0.0, None) * 1e6
+    if deadlines is not None and late_us is not None:
+        k = deadlines[sel]
+        lateness = np.clip(late_us[sel], 0.0, None)
+    else:
+        k = deadline_indices(tw, dt)
+        lateness = np.clip(tw - k * dt, 0.0, None) * 1e6
     periods = np.diff(tw)
     skipped = int(np.sum(np.maximum(0, np.round(np.diff(k)) - 1)))
     deadlines = int(round(k[-1] - k[0])) + 1
@@ -637,7 +657,8 @@ def analyse_run(out: Path, config: Any, warmup: float, seconds: float) -> dict[s
     run["realtime"] = {"daemon": (report or {}).get("realtime"), "sim-ecu": ecu.get("realtime")}
     sig = out / "run" / "signals.csv"
     if sig.exists():
-        run.update(tick_timing(read_tick_times(sig), dt, warmup, seconds))
+        t, k, late = read_tick_columns(sig)
+        run.update(tick_timing(t, dt, warmup, seconds, k, late))
     else:
         run["errors"].append("no signals.csv (logging.signals must be true)")
     blf = out / "run" / f"frames.{config.logging.frame_format}"
@@ -827,6 +848,17 @@ def add_subcommands(p: argparse.ArgumentParser) -> None:
     b.add_argument("--runs", type=_pos_int, default=3, help="runs (default 3)")
     b.set_defaults(func=_cmd_sil)
 
+    b = bsub.add_parser("alloc", help="allocations per tick of the daemon's tick (memray), in virtual time on "
+                                      "frames a closed-loop SIL run recorded")
+    add_config_args(b)
+    b.add_argument("--json", required=True, metavar="FILE", help="write the result here")
+    b.add_argument("--ticks", type=_pos_int, default=2000, help="measured ticks (default 2000)")
+    b.add_argument("--warmup", type=_pos_int, default=1500, help="ticks run before measuring (default 1500)")
+    b.add_argument("--writer-thread", action="store_true",
+                   help="run the log writer thread beside the ticks, as the daemon does (default: drain the log "
+                        "ring between ticks)")
+    b.set_defaults(func=_cmd_alloc)
+
     b = bsub.add_parser("busload", help="bus load per sending node at 500 kbit/s and 1 Mbit/s (worst-case stuffing)")
     add_config_args(b)
     b.add_argument("--json", default=None, metavar="FILE", help="also write the result here")
@@ -916,6 +948,27 @@ def _cmd_sil(args: argparse.Namespace) -> int:
     write_json(args.json, res)
     print(f"SIL {scenario.name}: {res['real_time_factor_median']}x real time (median of {args.runs}; "
           f"range {res['real_time_factor_range']})")
+    print(f"result: {args.json}")
+    return 0
+
+
+def _cmd_alloc(args: argparse.Namespace) -> int:
+    from .cli import load_or_exit
+
+    _json_or_exit(args.json)
+    try:
+        import memray  # noqa: F401
+    except ImportError:
+        print("error: bench alloc needs memray (Linux): pip install 'hil-runtime[profile]'", file=sys.stderr)
+        return 2
+    config = load_or_exit(args, need_plant=True)
+    from .allocprof import format_profile, profile_loop
+
+    res = profile_loop(config, ticks=args.ticks, warmup=args.warmup, writer_thread=args.writer_thread)
+    res["config"] = str(config.path)
+    res["machine"] = machine_info()
+    write_json(args.json, res)
+    print(format_profile(res))
     print(f"result: {args.json}")
     return 0
 

@@ -16,8 +16,9 @@ bytes from :class:`TxFrame`.
 Fast path: at construction each frame compiles its message layout (bit
 positions, scaling, limits, SI factors, counter and CRC) into one generated
 Python function for :meth:`TxFrame.encode` and one for :meth:`RxFrame.check`
-(all raw values packed into one int, ``int.to_bytes`` / ``int.from_bytes``,
-table-driven CRC8). It reproduces the cantools path bit for bit, including
+(bytes read and written one at a time and combined as floats, table-driven
+CRC8: no Python object is made per frame, :meth:`TxFrame.encode_into` and
+:meth:`RxFrame.check_at` work in place on the caller's buffers). It reproduces the cantools path bit for bit, including
 cantools' rounding and range tolerance; any call it does not handle the normal
 way (a missing, non-finite or out-of-range value, an unusual argument type, a
 forced counter that is not an int) is handed to the cantools path, so errors
@@ -226,11 +227,11 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     return t[crc ^ data_id] ^ 0xFF
 
 
-def _crc_expr(data: str, length: int, data_id: int) -> str:
-    """Unrolled source of :func:`profile2_crc` over ``data[1:length]`` (``_T`` = the table)."""
+def _crc_expr(data: str, length: int, data_id: int, off: str = "") -> str:
+    """Unrolled source of :func:`profile2_crc` over ``data[off + 1:off + length]`` (``_T`` = the table)."""
     e = "0xFF"
     for i in range(1, length):
-        e = f"_T[{e} ^ {data}[{i}]]"
+        e = f"_T[{e} ^ {data}[{off + ' + ' if off else ''}{i}]]"
     return f"_T[{e} ^ {data_id}] ^ 0xFF"
 
 
@@ -278,6 +279,14 @@ def fast_path_problem(message: Message) -> str | None:
             return f"{where} has an unusual scale/offset"
         if any(x is not None and not _is_num(x) for x in (s.minimum, s.maximum)):
             return f"{where} has an unusual minimum/maximum"
+        if s.length > 52:  # raw values are combined as floats, exact to 2**53
+            return f"{where} is longer than 52 bits"
+    used = 0
+    for s in message.signals:  # the fast encoder adds the fields of a byte: they must not overlap
+        bits = ((1 << s.length) - 1) << s.start
+        if used & bits:
+            return f"signal {s.name} overlaps another signal"
+        used |= bits
     data_id = e2e_data_id(message)
     if data_id is not None:
         if not 0 <= data_id <= 255:
@@ -285,6 +294,8 @@ def fast_path_problem(message: Message) -> str | None:
         crc = message.get_signal_by_name(CRC_SIGNAL)
         if type(crc.conversion) is not IdentityConversion or crc.is_signed or not _limit_ok(crc, 0, 0):
             return f"signal {CRC_SIGNAL} is not a plain unsigned byte that may be 0"
+        if crc.start != 0 or crc.length != 8:
+            return f"signal {CRC_SIGNAL} is not byte 0"
     ctr = counter_signal(message)
     if ctr is not None:
         if type(ctr.conversion) is not IdentityConversion or ctr.is_signed:
@@ -348,28 +359,64 @@ def _make(src: str, name: str, ns: dict[str, Any]) -> Callable[..., Any]:
     return ns[name]
 
 
-def _build_encoder(tx: TxFrame) -> tuple[Callable[..., bytes], str]:
-    """Generate ``encode(self, values_si, counter, corrupt_crc)`` for one message (see module doc)."""
+def _byte_terms(start: int, length: int) -> list[tuple[int, int, int, int]]:
+    """(byte, bits of the value below this byte, bits in this byte, shift in the byte) of a field."""
+    out = []
+    for k in range(start // 8, (start + length - 1) // 8 + 1):
+        lo = max(start, 8 * k)
+        hi = min(start + length, 8 * k + 8)
+        out.append((k, lo - start, hi - lo, lo - 8 * k))
+    return out
+
+
+def _raw_expr(d: str, start: int, length: int) -> str:
+    """Source of a field's unsigned raw value read byte by byte from ``d[o + k]``.
+
+    Within a byte only small ints occur (0..255: CPython's cached ints); bytes are
+    combined as floats (exact: fields of at most 52 bits), so no int object is made.
+    """
+    terms = []
+    for k, below, nbits, shift in _byte_terms(start, length):
+        e = f"{d}[o + {k}]" if k else f"{d}[o]"
+        if shift:
+            e = f"({e} >> {shift})"
+        if shift + nbits < 8:
+            e = f"({e} & {(1 << nbits) - 1})"
+        if below:
+            e = f"{e} * {float(1 << below)!r}"
+        terms.append(e)
+    return " + ".join(terms)
+
+
+def _build_encoder(tx: TxFrame) -> tuple[Callable[..., None], str]:
+    """Generate ``encode_into(self, values_si, counter, corrupt_crc, buf, o)`` for one message.
+
+    It writes the payload into ``buf[o:o + length]``. Raw values are computed as floats
+    (``x - remainder(x, 1)`` is Python's ``round``: nearest, ties to even, exact) and the
+    bytes as float sums of non-overlapping bit fields, so no int object beyond the cached
+    0..255 is made: no allocation per call (CPython's float and tuple free lists).
+    """
     m = tx.message
     sigs = {s.name: s for s in m.signals}
-    ns: dict[str, Any] = {}
-    slow = "return self._encode_slow(values_si, counter, corrupt_crc)"
+    ns: dict[str, Any] = {"_rem": math.remainder}
+    slow = "return self._encode_slow_into(values_si, counter, corrupt_crc, buf, o)"
     # inside the try: leave it by raising, so the cantools path runs once, outside any handler
     bail = "raise _Fallback"
     ns["_Fallback"] = _Fallback
-    out = ["def encode(self, values_si, counter, corrupt_crc):"]
+    n = tx.length
+    out = ["def encode_into(self, values_si, counter, corrupt_crc, buf, o):"]
     if not tx.e2e:
         out.append(f"    if corrupt_crc: {slow}")
     if tx.counter_name is None:
         out.append(f"    if counter is not None: {slow}")
-    out += ["    sat = self.saturate", "    w = 0", "    try:"]
+    out += ["    sat = self.saturate"] + [f"    b{k} = 0.0" for k in range(n)] + ["    try:"]
     for i, ((name, factor), (sat_lo, sat_hi)) in enumerate(zip(tx._factors, tx._limits)):
         s = sigs[name]
         conv = s.conversion
         expr, fn = _encode_kind(s)
         out.append(f"        v = values_si[{name!r}] / {factor!r}")
-        # non-finite: round() raises (-> cantools path, which names the error); only a
-        # clamp (saturate) or a conversion cantools runs itself could hide it
+        # non-finite: remainder() raises or gives NaN (-> cantools path, which names the
+        # error); only a clamp (saturate) or a conversion cantools runs itself could hide it
         if fn is not None:
             out.append(f"        if not _isfinite(v): {bail}")
         if s.minimum is not None or s.maximum is not None:
@@ -380,8 +427,11 @@ def _build_encoder(tx: TxFrame) -> tuple[Callable[..., bytes], str]:
                        f"            elif v > {_num(sat_hi)}: v = {_num(sat_hi)}")
         if fn is not None:
             ns[f"_s2r{i}"] = fn
-            expr = f"_s2r{i}(v)"
-        out.append(f"        r = {expr}")
+            out.append(f"        r = float(_s2r{i}(v))")
+        elif expr == "round(v)":
+            out.append("        r = v - _rem(v, 1.0)")
+        else:  # round((v - offset) / scale)
+            out.append(f"        r = {expr[6:-1]}\n        r = r - _rem(r, 1.0)")
         # cantools' strict range check (skipped when the raw value is in the value table)
         lo = s.minimum - abs(conv.scale) * 1e-6 if s.minimum is not None else -math.inf
         hi = s.maximum + abs(conv.scale) * 1e-6 if s.maximum is not None else math.inf
@@ -401,11 +451,14 @@ def _build_encoder(tx: TxFrame) -> tuple[Callable[..., bytes], str]:
             fits = rmin <= min(ends) and max(ends) <= rmax and all(rmin <= k <= rmax for k in (choices or ()))
         if not fits:
             out.append(f"        if not {rmin} <= r <= {rmax}: {bail}")
-        mask = (1 << s.length) - 1
-        term = f"(r & {mask})" if s.is_signed else "r"
-        out.append(f"        w |= {term} << {s.start}" if s.start else f"        w |= {term}")
-    out += ["    except Exception:  # _Fallback or anything odd about the values", "        w = None",
-            f"    if w is None: {slow}", f"    if len(values_si) != {len(tx._factors)}: {slow}"]
+        if s.is_signed:
+            out.append(f"        if r < 0.0: r += {float(1 << s.length)!r}")
+        for k, below, nbits, shift in _byte_terms(s.start, s.length):
+            e = f"(r // {float(1 << below)!r})" if below else "r"
+            e = f"{e} % {float(1 << nbits)!r}" if (below or nbits < s.length) else e
+            out.append(f"        b{k} += {e} * {float(1 << shift)!r}" if shift else f"        b{k} += {e}")
+    out += ["    except Exception:  # _Fallback or anything odd about the values", f"        {slow}",
+            f"    if len(values_si) != {len(tx._factors)}: {slow}"]
     if tx.counter_name is not None:
         ctr = sigs[tx.counter_name]
         mod = tx._counter_mod
@@ -417,56 +470,49 @@ def _build_encoder(tx: TxFrame) -> tuple[Callable[..., bytes], str]:
             f"        else: {slow}",
             f"    elif type(counter) is not int or not 0 <= counter < {mod}: {slow}",
             "    self.counter = counter",
-            f"    w |= counter << {ctr.start}",
         ]
-    n = tx.length
-    if tx.e2e:
-        out += [
-            f"    b = w.to_bytes({n}, 'little')",
-            f"    crc = {_crc_expr('b', n, tx.data_id)}",
-            "    if corrupt_crc: crc ^= 0xFF",
-            f"    return (w | crc).to_bytes({n}, 'little')",
-        ]
-    else:
-        out.append(f"    return w.to_bytes({n}, 'little')")
+        for k, below, nbits, shift in _byte_terms(ctr.start, ctr.length):
+            e = f"(counter >> {below})" if below else "counter"
+            e = f"({e} & {(1 << nbits) - 1})" if (below or nbits < ctr.length) else e
+            out.append(f"    b{k} += {e} * {float(1 << shift)!r}" if shift else f"    b{k} += {e}")
+    for k in range(n):
+        out.append(f"    buf[o + {k}] = int(b{k})" if k else "    buf[o] = int(b0)")
+    if tx.e2e:  # CRC in byte 0 (fast_path_problem), computed over the bytes just written
+        out += [f"    crc = {_crc_expr('buf', n, tx.data_id, 'o')}",
+                "    buf[o] = crc ^ 0xFF if corrupt_crc else crc"]
     src = "\n".join(out) + "\n"
-    return _make(src, "encode", ns), src
+    return _make(src, "encode_into", ns), src
 
 
 def _build_checker(rx: RxFrame) -> tuple[Callable[..., RejectReason | None], str]:
-    """Generate ``check(self, data)`` (the part before counting) for one message (see module doc)."""
+    """Generate ``check_at(self, d, o, n)`` (the part before counting) for one message.
+
+    It checks the ``n``-byte payload at ``d[o:o + n]`` (bytes, bytearray: a receive buffer
+    is checked in place). Bytes are read one at a time and combined as floats (see
+    :func:`_raw_expr`): no allocation per call.
+    """
     m = rx.message
     sigs = {s.name: s for s in m.signals}
     ns: dict[str, Any] = {"_LENGTH": RejectReason.length, "_CRC": RejectReason.crc,
                           "_COUNTER": RejectReason.counter, "_RANGE": RejectReason.range}
     n = rx.length
-    out = [
-        "def check(self, data):",
-        "    t = type(data)",
-        "    if t is not bytes and t is not bytearray: return self._check_slow(data)",
-        f"    if len(data) != {n}: return _LENGTH",
-    ]
+    out = ["def check_at(self, d, o, n):", f"    if n != {n}: return _LENGTH"]
     if rx.e2e:
-        out.append(f"    if data[0] != {_crc_expr('data', n, rx.data_id)}: return _CRC")
-    out.append("    w = int.from_bytes(data, 'little')")
+        out.append(f"    if d[o] != {_crc_expr('d', n, rx.data_id, 'o')}: return _CRC")
     # decode every value first (as cantools does, before the counter check) ...
     values, checks, generic = [], [], False
     for i, (name, lo, hi, factor) in enumerate(rx._limits):
         s = sigs[name]
-        mask = (1 << s.length) - 1
-        raw = f"((w >> {s.start}) & {mask})" if s.start else f"(w & {mask})"
-        if s.is_signed:
-            sign = 1 << (s.length - 1)
-            raw = f"(({raw} ^ {sign}) - {sign})"
+        raw = _raw_expr("d", s.start, s.length)
         expr, fn = _decode_kind(s, f"r{i}")
         if fn is not None:
             ns[f"_r2s{i}"] = fn
-            expr, generic = f"_r2s{i}(r{i}, False)", True
-        if expr == f"r{i}":  # identity: the raw int is the value
-            values.append(f"    v{i} = {raw}")
-        else:
-            values.append(f"    r{i} = {raw}")
-            values.append(f"    v{i} = {expr}")
+            expr, generic = f"_r2s{i}(int(r{i}), False)", True
+        values.append(f"    r{i} = {raw}")
+        if s.is_signed:
+            sign = 1 << (s.length - 1)
+            values.append(f"    if r{i} >= {sign}: r{i} -= {2 * sign}")
+        values.append(f"    v{i} = {expr}")
         # ... range: skipped when every raw value of the bits is provably inside (monotonic conversion)
         rmin, rmax = (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed else (0, (1 << s.length) - 1)
         inside = fn is None and all(lo <= eval(expr, {}, {f"r{i}": r}) <= hi for r in (rmin, rmax))  # noqa: S307
@@ -481,11 +527,12 @@ def _build_checker(rx: RxFrame) -> tuple[Callable[..., RejectReason | None], str
     if rx.counter_name is not None:
         ctr = sigs[rx.counter_name]
         mod = rx._counter_mod
+        raw = _raw_expr("d", ctr.start, ctr.length)
         out += [
-            f"    new = (w >> {ctr.start}) & {mod - 1}",
+            f"    new = {raw}" if ctr.start // 8 == (ctr.start + ctr.length - 1) // 8 else f"    new = int({raw})",
             "    last = self.last_counter",
             "    if last is not None:",
-            f"        delta = (new - last) % {mod}",
+            f"        delta = (new + {mod} - last) % {mod}",  # (never negative: ints below -5 are objects)
             "        if delta == 0: return _COUNTER",
             "        if delta > self.max_delta_counter:",
             "            self.last_counter = new",
@@ -496,9 +543,9 @@ def _build_checker(rx: RxFrame) -> tuple[Callable[..., RejectReason | None], str
     out.append("    values = self.values")
     for i, (name, _, _, factor) in enumerate(rx._limits):
         out.append(f"    values[{name!r}] = v{i} * {factor!r}")
-    out += ["    self.rx_count += 1", "    return None"]
+    out += ["    self._rx_n += 1.0", "    return None"]
     src = "\n".join(out) + "\n"
-    return _make(src, "check", ns), src
+    return _make(src, "check_at", ns), src
 
 
 class _FrameBase:
@@ -582,9 +629,28 @@ class TxFrame(_FrameBase):
         :raises CodecError: missing/unknown signal, non-finite or out-of-range value.
         """
         fn = self._fast_fn
+        if fn is None:
+            return self._encode_slow(values_si, counter, corrupt_crc)
+        buf = bytearray(self.length)
+        fn(self, values_si, counter, corrupt_crc, buf, 0)  # hands unusual calls to _encode_slow
+        return bytes(buf)
+
+    def encode_into(self, values_si: Mapping[str, float], buf: bytearray, offset: int = 0,
+                    counter: int | None = None, corrupt_crc: bool = False) -> None:
+        """:meth:`encode` into ``buf[offset:offset + length]``, in place.
+
+        On the fast path a normal call makes no Python object (the daemon's hot path); the
+        same errors as :meth:`encode`, raised before ``buf`` is touched.
+        """
+        fn = self._fast_fn
         if fn is not None:
-            return fn(self, values_si, counter, corrupt_crc)  # hands unusual calls to _encode_slow
-        return self._encode_slow(values_si, counter, corrupt_crc)
+            fn(self, values_si, counter, corrupt_crc, buf, offset)
+        else:
+            self._encode_slow_into(values_si, counter, corrupt_crc, buf, offset)
+
+    def _encode_slow_into(self, values_si: Mapping[str, float], counter: int | None, corrupt_crc: bool,
+                          buf: bytearray, o: int) -> None:
+        buf[o:o + self.length] = self._encode_slow(values_si, counter, corrupt_crc)
 
     def _encode_slow(self, values_si: Mapping[str, float], counter: int | None, corrupt_crc: bool) -> bytes:
         """The cantools path: the reference behaviour of :meth:`encode`."""
@@ -668,7 +734,7 @@ class RxFrame(_FrameBase):
         self.values: dict[str, float] = {name: 0.0 for name in self.signals}
         #: counter of the last frame that passed the counter check (None: resync on next frame).
         self.last_counter: int | None = None
-        self.rx_count = 0
+        self._rx_n = 0.0  # frames accepted (a float: += 1.0 makes no object, an int above 256 would)
         self.rejected = RejectCounters()
         # range limits with a tolerance of a millionth of a quantization step (float scaling noise)
         limits = []
@@ -683,6 +749,15 @@ class RxFrame(_FrameBase):
         if self.fast_problem is None:
             self._fast_fn, self._fast_src = _build_checker(self)
 
+    @property
+    def rx_count(self) -> int:
+        """Frames accepted so far."""
+        return int(self._rx_n)
+
+    @rx_count.setter
+    def rx_count(self, n: int) -> None:
+        self._rx_n = float(n)
+
     def reset(self) -> None:
         """Forget the counter sequence: the next frame is accepted whatever its counter."""
         self.last_counter = None
@@ -690,7 +765,23 @@ class RxFrame(_FrameBase):
     def check(self, data: bytes | bytearray) -> RejectReason | None:
         """Check and decode one payload; None on success, else the reason (also counted here)."""
         fn = self._fast_fn
-        reason = fn(self, data) if fn is not None else self._check_slow(data)  # fast: unusual types go slow
+        t = type(data)
+        if fn is not None and (t is bytes or t is bytearray):
+            reason = fn(self, data, 0, len(data))
+        else:  # unusual types go the cantools way
+            reason = self._check_slow(data)
+        if reason is not None:
+            self.rejected.add(reason)
+        return reason
+
+    def check_at(self, buf: bytes | bytearray, offset: int, length: int) -> RejectReason | None:
+        """:meth:`check` of the payload ``buf[offset:offset + length]``, read in place (no copy,
+        and on the fast path no object made for an accepted frame)."""
+        fn = self._fast_fn
+        if fn is not None:
+            reason = fn(self, buf, offset, length)
+        else:
+            reason = self._check_slow(bytes(buf[offset:offset + length]))
         if reason is not None:
             self.rejected.add(reason)
         return reason
@@ -724,7 +815,7 @@ class RxFrame(_FrameBase):
         values = self.values
         for name, _, _, factor in self._limits:
             values[name] = decoded[name] * factor
-        self.rx_count += 1
+        self._rx_n += 1.0
         return None
 
 
@@ -746,7 +837,7 @@ class RxRouter:
         fast: bool = True,
     ) -> None:
         self.counters = RejectCounters()
-        self.accepted = 0
+        self._accepted_n = 0.0  # float: see RxFrame._rx_n
         self.frames: dict[str, RxFrame] = {}
         self._by_id: dict[int, RxFrame] = {}
         for name, monitor in [(n, False) for n in names] + [(n, True) for n in monitor_names]:
@@ -768,6 +859,10 @@ class RxRouter:
         for rx in self.frames.values():
             rx.reset()
 
+    @property
+    def accepted(self) -> int:
+        return int(self._accepted_n)
+
     def receive(self, arbitration_id: int, data: bytes | bytearray, is_extended: bool = False) -> RxFrame | None:
         """Check one frame; the RxFrame on success, None if rejected or unknown. Never raises."""
         rx = None if is_extended else self._by_id.get(arbitration_id)
@@ -778,7 +873,21 @@ class RxRouter:
         if reason is not None:
             self.counters.add(reason)
             return None
-        self.accepted += 1
+        self._accepted_n += 1.0
+        return rx
+
+    def receive_at(self, arbitration_id: int, buf: bytes | bytearray, offset: int, length: int) -> RxFrame | None:
+        """:meth:`receive` of a standard-id frame whose payload is ``buf[offset:offset + length]``
+        (a receive buffer, checked in place: no allocation for an accepted frame)."""
+        rx = self._by_id.get(arbitration_id)
+        if rx is None:
+            self.counters.unknown += 1
+            return None
+        reason = rx.check_at(buf, offset, length)
+        if reason is not None:
+            self.counters.add(reason)
+            return None
+        self._accepted_n += 1.0
         return rx
 
 

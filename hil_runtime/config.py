@@ -48,11 +48,17 @@ class BusConfig:
     retry_max_s: float = param(5.0, unit="s", min=0.0, min_exclusive=True, max=600.0,
                                doc="longest wait between re-open attempts; after the bus has stayed up this long "
                                    "the wait starts again from retry_initial_s")
+    io: str = param("auto", choices=("auto", "raw", "python-can"),
+                    doc="how the daemon's loop reads and writes frames: raw (SocketCAN only: a memory-mapped "
+                        "AF_PACKET receive ring and a CAN_RAW send socket, no Python object per frame), "
+                        "python-can (its Bus: a Message per frame); auto: raw on socketcan, else python-can")
     fail_ticks: int = param(10, min=1, max=100_000,
                             doc="consecutive ticks with a failed send or receive (e.g. transmit buffer full) before "
                                 "the bus counts as lost; interface down and bus-off count at once")
 
     def __post_init__(self) -> None:
+        if self.io == "raw" and self.interface != "socketcan":
+            raise ValueError(f"io: raw needs interface: socketcan, not {self.interface} (or io: auto / python-can)")
         if self.retry_max_s < self.retry_initial_s:
             raise ValueError(f"retry_max_s ({self.retry_max_s:g} s) must be >= retry_initial_s "
                              f"({self.retry_initial_s:g} s)")
@@ -62,6 +68,10 @@ class BusConfig:
 class LoopConfig:
     rate_hz: float = param(1000.0, unit="Hz", min=1.0, max=10_000.0, doc="control loop rate")
     spin_us: float = param(50.0, unit="us", min=0.0, max=1000.0, doc="busy-wait this long before each deadline instead of sleeping")
+    phase_lock_us: float | None = param(None, unit="us", min=0.0, max=900.0,
+                                        doc="lock the tick grid to the position frames' receive times so each tick "
+                                            "starts this long after a frame arrived (cuts the receive -> send "
+                                            "latency from up to a period to about this); null: a free-running grid")
 
     @property
     def period_s(self) -> float:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from collections.abc import Iterable
 from typing import Any
 
@@ -59,6 +60,34 @@ class StateChange:
 
 
 _SAT8 = 255
+# the states as module globals: looking a member up on the Enum class makes an object in CPython 3.11
+_INIT, _READY, _ACTIVE, _SAFE, _FAULT = State.INIT, State.READY, State.ACTIVE, State.SAFE, State.FAULT
+
+
+_F64 = struct.Struct("=d")
+
+
+class TxSlot:
+    """One frame the core sends: its id and its payload buffer, encoded in place each time.
+
+    ``buf[offset:offset + length]`` is the payload. By default ``buf`` is the slot's own
+    ``bytearray(length)``; a shell can :meth:`RuntimeCore.set_tx_buffer` its own (e.g. the
+    data field of a SocketCAN ``can_frame`` it sends as is), so no byte is copied.
+    """
+
+    __slots__ = ("frame_id", "length", "buf", "offset", "tx")
+
+    def __init__(self, tx: TxFrame) -> None:
+        self.tx = tx
+        self.frame_id = tx.frame_id
+        self.length = tx.length
+        self.buf = bytearray(tx.length)
+        self.offset = 0
+
+    @property
+    def data(self) -> bytes:
+        """A copy of the payload last encoded."""
+        return bytes(self.buf[self.offset:self.offset + self.length])
 
 
 class RuntimeCore:
@@ -101,8 +130,25 @@ class RuntimeCore:
         self.est_every = max(1, round(frames.estimate.period_s / self.dt_s))
 
         self.outputs = controller.outputs
+        self._n_out = len(self.outputs)
         self.safe_command = np.array([float(config.safe_state[name]) for name in self.outputs])
+        self._safe_u = tuple(float(v) for v in self.safe_command)
+        #: the command of this tick (numpy, for readers); the hot path works on :attr:`u`
         self.command = self.safe_command.copy()
+        #: the same command as a list of floats: what the observer is given (no numpy reads)
+        self.u: list[float] = list(self._safe_u)
+        # numbers cross between numpy arrays and floats through memoryviews made once (a numpy
+        # buffer export, or reading an element, makes objects every time)
+        self._command_mv = memoryview(self.command)
+        self._offsets = tuple(8 * i for i in range(max(self._n_out, len(observer.estimate.pressures_pa))))
+        self._p_struct = struct.Struct(f"={len(observer.estimate.pressures_pa)}d")
+        self._watch_pressures(observer.estimate)
+        # the frames each tick sends (tx_into): prebuilt tuples, so choosing them makes nothing
+        self.slot_cmd = TxSlot(self.tx_cmd)
+        self.slot_status = TxSlot(self.tx_status)
+        self.slot_est = TxSlot(self.tx_est)
+        self._sends = ((self.slot_cmd,), (self.slot_cmd, self.slot_status), (self.slot_cmd, self.slot_est),
+                       (self.slot_cmd, self.slot_status, self.slot_est))
         self._cmd_values = {name: 0.0 for name in self.outputs}
         self._status_values: dict[str, float] = {}
         self._est_values: dict[str, float] = {}
@@ -116,9 +162,12 @@ class RuntimeCore:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        self.state = State.INIT
+        self.state = _INIT
         self.state_changes: list[StateChange] = []
-        self.tick = 0
+        self._tick_n = 0.0  # ticks so far (floats: += 1.0 makes no object, an int above 256 would)
+        self._status_left = 0  # ticks until the next status frame (0: this tick)
+        self._est_left = 0
+        self._pl_i = 0  # the plausibility ring's slot of this tick
         self.t_s = 0.0
         self.pos_last_s = -math.inf
         self.sp_last_s = -math.inf
@@ -128,59 +177,128 @@ class RuntimeCore:
         self.setpoint = math.nan
         self.enable = False
         self.rearm_needed = bool(self.config.frames.setpoint.rearm_at_start)
-        self.rx_ok = 0
-        self.tx_count = 0
+        self._rx_ok_n = 0.0
+        self._tx_n = 0.0
         self.stale_events = 0
         self.observer_started = False
-        self.command[:] = self.safe_command
+        self._set_command(self._safe_u)
         self.pos_fresh = False
         self.sp_fresh = False
         self.supply_pa = math.nan  # last measured supply pressure (NaN: none configured / none yet)
         self.supply_low_count = 0  # consecutive position frames with the supply below supply_min
         self._restart_plausibility()
 
+    @property
+    def tick(self) -> int:
+        """Ticks done (``tx`` calls)."""
+        return int(self._tick_n)
+
+    @property
+    def rx_ok(self) -> int:
+        """Frames accepted."""
+        return int(self._rx_ok_n)
+
+    @rx_ok.setter
+    def rx_ok(self, n: int) -> None:
+        self._rx_ok_n = float(n)
+
+    @property
+    def tx_count(self) -> int:
+        """Frames encoded for sending."""
+        return int(self._tx_n)
+
+    @tx_count.setter
+    def tx_count(self, n: int) -> None:
+        self._tx_n = float(n)
+
+    def _set_command(self, values: Any) -> None:
+        """This tick's command: :attr:`u` (floats) and :attr:`command` (numpy), element by element."""
+        u = self.u
+        mv = self._command_mv
+        off = self._offsets
+        i = 0
+        n = self._n_out
+        while i < n:  # (while, not for: a for loop makes an iterator object)
+            v = float(values[i])
+            u[i] = v
+            _F64.pack_into(mv, off[i], v)
+            i += 1
+
+    def _watch_pressures(self, est: Any) -> None:
+        arr = est.pressures_pa
+        self._p_arr = arr
+        self._p_mv = memoryview(arr) if isinstance(arr, np.ndarray) and arr.dtype == np.float64 \
+            and arr.flags.c_contiguous else None
+        self._n_p = len(arr)
+
+    def _pressures(self) -> Any:
+        """The estimated pressures as floats (a tuple, no numpy element objects)."""
+        est = self.observer.estimate
+        if est.pressures_pa is not self._p_arr or self._n_p != self._p_struct.size // 8:
+            self._watch_pressures(est)  # an observer replaced its array: watch the new one
+            self._p_struct = struct.Struct(f"={self._n_p}d")
+        if self._p_mv is None:
+            return tuple(float(v) for v in est.pressures_pa)
+        return self._p_struct.unpack_from(self._p_mv)
+
     def _goto(self, new: State, reason: str) -> None:
         if new is self.state:
             return
         self.state_changes.append(StateChange(self.t_s, self.state, new, reason))
-        if new in (State.SAFE, State.FAULT):
+        if new in (_SAFE, _FAULT):
             self.rearm_needed = True
         self.state = new
 
     # ------------------------------------------------------------------ stages
     def rx(self, t_s: float, frames: Iterable[tuple[int, bytes, bool]]) -> None:
-        """Decode and check the frames received since the last tick."""
+        """Decode and check the frames received since the last tick (``(id, payload, is_extended)``)."""
+        self.rx_begin(t_s)
+        receive = self.router.receive
+        for arbitration_id, data, is_extended in frames:
+            rxf = receive(arbitration_id, data, is_extended)
+            if rxf is not None:
+                self._accept(rxf)
+
+    def rx_begin(self, t_s: float) -> None:
+        """Start this tick's receive stage (then :meth:`rx_frame` per frame): ``rx`` in parts,
+        for a shell that checks frames in its receive buffers."""
         self.t_s = t_s
         self.z = None
-        for arbitration_id, data, is_extended in frames:
-            rxf = self.router.receive(arbitration_id, data, is_extended)
-            if rxf is None:
-                continue
-            self.rx_ok += 1
-            name = rxf.name
-            if rxf.monitor_only:
-                if self.truth_sink is not None:
-                    self.truth_sink(t_s, name, rxf.values)
-                continue
-            values = rxf.values
-            if name == self.pos_msg:
-                if values.get("SensorStatus", 0.0) != 0.0:
-                    self.sensor_fault = True  # ECU says the reading is not usable
-                    continue
-                self.sensor_fault = False
-                self.z = values[self.pos_signal]
-                self.position_m = self.z
-                self.pos_last_s = t_s
-                if self.supply_signal is not None:
-                    ps = values[self.supply_signal]
-                    self.supply_pa = ps
-                    self.supply_low_count = self.supply_low_count + 1 if ps < self.supply_min_pa else 0
-            elif name == self.sp_msg:
-                self.setpoint = values[self.sp_signal]
-                self.enable = values[self.en_signal] >= 0.5
-                self.sp_last_s = t_s
-                if self.rearm_needed and not self.enable:
-                    self.rearm_needed = False
+
+    def rx_frame(self, arbitration_id: int, buf: bytes | bytearray, offset: int, length: int) -> None:
+        """One standard-id frame whose payload is ``buf[offset:offset + length]``, checked in
+        place (no object is made for an accepted hot frame)."""
+        rxf = self.router.receive_at(arbitration_id, buf, offset, length)
+        if rxf is not None:
+            self._accept(rxf)
+
+    def _accept(self, rxf: Any) -> None:
+        self._rx_ok_n += 1.0
+        t_s = self.t_s
+        name = rxf.name
+        if rxf.monitor_only:
+            if self.truth_sink is not None:
+                self.truth_sink(t_s, name, rxf.values)
+            return
+        values = rxf.values
+        if name == self.pos_msg:
+            if values.get("SensorStatus", 0.0) != 0.0:
+                self.sensor_fault = True  # ECU says the reading is not usable
+                return
+            self.sensor_fault = False
+            self.z = values[self.pos_signal]
+            self.position_m = self.z
+            self.pos_last_s = t_s
+            if self.supply_signal is not None:
+                ps = values[self.supply_signal]
+                self.supply_pa = ps
+                self.supply_low_count = self.supply_low_count + 1 if ps < self.supply_min_pa else 0
+        elif name == self.sp_msg:
+            self.setpoint = values[self.sp_signal]
+            self.enable = values[self.en_signal] >= 0.5
+            self.sp_last_s = t_s
+            if self.rearm_needed and not self.enable:
+                self.rearm_needed = False
 
     def observe(self) -> None:
         """Run the observer (predict every tick, update on a fresh measurement)."""
@@ -193,17 +311,24 @@ class RuntimeCore:
             if not self.observer_started:
                 self.observer.reset(self.z)
                 self.observer_started = True
-            self.observer.step(self.command, self.z, self.dt_s)
+            self.observer.step(self.u, self.z, self.dt_s)
         except Exception as exc:  # noqa: BLE001 - a plugin error must never stop the loop (DESIGN §8)
             self._observer_failed(f"observer error: {type(exc).__name__}: {exc}")
             return
         est = self.observer.estimate
-        if not (math.isfinite(est.position_m) and math.isfinite(est.velocity_m_s)
-                and np.isfinite(est.pressures_pa).all()):
+        finite = math.isfinite(est.position_m) and math.isfinite(est.velocity_m_s)
+        if finite:
+            p = self._pressures()
+            i = 0
+            while i < self._n_p:
+                if not math.isfinite(p[i]):
+                    finite = False
+                i += 1
+        if not finite:
             self._observer_failed("observer estimate not finite")
 
     def _observer_failed(self, reason: str) -> None:
-        self._goto(State.FAULT, reason)
+        self._goto(_FAULT, reason)
         self.observer_started = False  # restart from the next valid measurement
 
     # ------------------------------------------------------------------ plausibility
@@ -254,7 +379,7 @@ class RuntimeCore:
         """One tick of the plausibility check (see the class attributes); True: go SAFE."""
         if self.plausibility_limit_m is None:
             return False
-        if not self.observer_started or self.state not in (State.READY, State.ACTIVE):
+        if not self.observer_started or self.state not in (_READY, _ACTIVE):
             self._restart_plausibility()
             return False
         self._pl_running = True
@@ -264,7 +389,7 @@ class RuntimeCore:
             self._pl_sum += 0.5 * (self._pl_v + v) * (t - self._pl_last_t)
         self._pl_v = v
         self._pl_last_t = t
-        i = self.tick % self._pl_n
+        i = self._pl_i
         self._pl_count -= self._pl_has[i]
         z = self.z
         if z is None:
@@ -311,43 +436,43 @@ class RuntimeCore:
         supply_low = self.supply_low_count >= self.supply_low_periods
         implausible = self._position_implausible()
         s = self.state
-        if s is State.INIT:
+        if s is _INIT:
             if self.observer_started:
-                self._goto(State.READY, "first valid position")
-        elif s is State.READY:
+                self._goto(_READY, "first valid position")
+        elif s is _READY:
             reason = self._input_fault(pos_fresh, supply_low, implausible)
             if reason is not None:
-                self._goto(State.SAFE, reason)
-        elif s is State.ACTIVE:
+                self._goto(_SAFE, reason)
+        elif s is _ACTIVE:
             reason = self._input_fault(pos_fresh, supply_low, implausible)
             if reason is not None:
-                self._goto(State.SAFE, reason)
+                self._goto(_SAFE, reason)
             elif not sp_fresh:
-                self._goto(State.SAFE, "setpoint stale")
+                self._goto(_SAFE, "setpoint stale")
             elif not self.enable:
-                self._goto(State.READY, "disabled by setpoint")
-        elif s in (State.SAFE, State.FAULT):
+                self._goto(_READY, "disabled by setpoint")
+        elif s in (_SAFE, _FAULT):
             if self.observer_started and pos_fresh and sp_fresh and not self.rearm_needed and not supply_low:
-                self._goto(State.READY, "inputs fresh, re-armed")
-        if self.state is State.READY and pos_fresh and sp_fresh and self.enable and not self.rearm_needed \
+                self._goto(_READY, "inputs fresh, re-armed")
+        if self.state is _READY and pos_fresh and sp_fresh and self.enable and not self.rearm_needed \
                 and self.observer_started and not supply_low:
             try:
                 self.controller.reset(self.setpoint, self.observer.estimate)
             except Exception as exc:  # noqa: BLE001 - see observe()
-                self._goto(State.SAFE, f"controller fault: {type(exc).__name__}: {exc}")
+                self._goto(_SAFE, f"controller fault: {type(exc).__name__}: {exc}")
             else:
-                self._goto(State.ACTIVE, "enabled")
-        if self.state is State.ACTIVE:
+                self._goto(_ACTIVE, "enabled")
+        if self.state is _ACTIVE:
             try:
                 cmd = self.controller.step(self.setpoint, self.observer.estimate, self.dt_s)
             except ControllerFault as exc:
-                self._goto(State.SAFE, f"controller fault: {exc}")
+                self._goto(_SAFE, f"controller fault: {exc}")
             except Exception as exc:  # noqa: BLE001 - see observe()
-                self._goto(State.SAFE, f"controller fault: {type(exc).__name__}: {exc}")
+                self._goto(_SAFE, f"controller fault: {type(exc).__name__}: {exc}")
             else:
-                self.command[:] = cmd
+                self._set_command(cmd)
                 return
-        self.command[:] = self.safe_command
+        self._set_command(self._safe_u)
 
     def _input_fault(self, pos_fresh: bool, supply_low: bool, implausible: bool) -> str | None:
         """Why READY / ACTIVE must go SAFE on the measurement side this tick (None: it need not)."""
@@ -360,26 +485,58 @@ class RuntimeCore:
         return None
 
     def tx(self) -> list[tuple[int, bytes]]:
-        """Frames to send this tick: command always, status and estimate at their rates."""
-        out = []
-        for i, name in enumerate(self.outputs):
-            self._cmd_values[name] = float(self.command[i])
+        """Frames to send this tick: command always, status and estimate at their rates,
+        as new ``(id, payload bytes)`` pairs (see :meth:`tx_into` for the in-place form)."""
+        return [(s.frame_id, s.data) for s in self.tx_into()]
+
+    def tx_into(self) -> tuple[TxSlot, ...]:
+        """Encode this tick's frames in place; the slots to send, in order (a prebuilt tuple:
+        command always, status and estimate at their rates). Makes no object per tick."""
+        self._fill_cmd_values()
+        slot = self.slot_cmd
         try:
-            data = self.tx_cmd.encode(self._cmd_values)
+            self.tx_cmd.encode_into(self._cmd_values, slot.buf, slot.offset)
         except CodecError as exc:  # a command the DBC cannot carry: never send it, go safe
-            self._goto(State.SAFE, f"command not encodable: {exc}")
-            self.command[:] = self.safe_command
-            for i, name in enumerate(self.outputs):
-                self._cmd_values[name] = float(self.command[i])
-            data = self.tx_cmd.encode(self._cmd_values)
-        out.append((self.tx_cmd.frame_id, data))
-        if self.tick % self.status_every == 0:
-            out.append((self.tx_status.frame_id, self.tx_status.encode(self.status_values())))
-        if self.tick % self.est_every == 0 and self.observer_started:
-            out.append((self.tx_est.frame_id, self.tx_est.encode(self.estimate_values())))
-        self.tick += 1
-        self.tx_count += len(out)
-        return out
+            self._goto(_SAFE, f"command not encodable: {exc}")
+            self._set_command(self._safe_u)
+            self._fill_cmd_values()
+            self.tx_cmd.encode_into(self._cmd_values, slot.buf, slot.offset)
+        k = 0
+        if self._status_left == 0:
+            slot = self.slot_status
+            self.tx_status.encode_into(self.status_values(), slot.buf, slot.offset)
+            self._status_left = self.status_every
+            k = 1
+        self._status_left -= 1
+        if self._est_left == 0:
+            self._est_left = self.est_every
+            if self.observer_started:
+                slot = self.slot_est
+                self.tx_est.encode_into(self.estimate_values(), slot.buf, slot.offset)
+                k += 2
+        self._est_left -= 1
+        self._tick_n += 1.0
+        self._pl_i += 1
+        if self._pl_i == self._pl_n:
+            self._pl_i = 0
+        self._tx_n += 1.0 if k == 0 else 2.0 if k < 3 else 3.0
+        return self._sends[k]
+
+    def set_tx_buffer(self, slot: TxSlot, buf: bytearray, offset: int) -> None:
+        """Encode ``slot``'s payload into ``buf[offset:offset + slot.length]`` from now on."""
+        if offset < 0 or offset + slot.length > len(buf):
+            raise ValueError(f"{slot.tx.name}: buffer of {len(buf)} bytes cannot hold {slot.length} at {offset}")
+        slot.buf = buf
+        slot.offset = offset
+
+    def _fill_cmd_values(self) -> None:
+        names = self.outputs
+        u = self.u
+        vals = self._cmd_values
+        i = 0
+        while i < self._n_out:
+            vals[names[i]] = u[i]
+            i += 1
 
     def bus_fault(self, reason: str) -> None:
         """The shell lost the bus (interface down, sends failing, bus-off): SAFE now, safe output.
@@ -387,10 +544,10 @@ class RuntimeCore:
         No I/O here: the shell owns the bus, re-opens it and keeps calling the stages. Leaving
         SAFE then needs fresh inputs and a re-enable, as after any SAFE. FAULT stays FAULT.
         """
-        if self.state is not State.FAULT:
-            self._goto(State.SAFE, f"bus fault: {reason}")
+        if self.state is not _FAULT:
+            self._goto(_SAFE, f"bus fault: {reason}")
         self.rearm_needed = True  # also when already SAFE with Enable seen 0: a new fault, a new re-enable
-        self.command[:] = self.safe_command
+        self._set_command(self._safe_u)
 
     def shutdown(self, reason: str) -> list[tuple[int, bytes]]:
         """Go to SAFE and return the frames that announce it: the safe command and a status frame.
@@ -398,10 +555,9 @@ class RuntimeCore:
         Called once on the way out (signal, duration reached, error), whatever the tick
         counters say, so the last status on the bus is always SAFE.
         """
-        self._goto(State.SAFE, reason)
-        self.command[:] = self.safe_command
-        for i, name in enumerate(self.outputs):
-            self._cmd_values[name] = float(self.command[i])
+        self._goto(_SAFE, reason)
+        self._set_command(self._safe_u)
+        self._fill_cmd_values()
         out = [(self.tx_cmd.frame_id, self.tx_cmd.encode(self._cmd_values)),
                (self.tx_status.frame_id, self.tx_status.encode(self.status_values()))]
         self.tx_count += len(out)
@@ -422,23 +578,25 @@ class RuntimeCore:
         v = self._status_values
         v["State"] = int(self.state)
         sp = self.setpoint
-        v["TargetGear"] = int(sp) if (self.state is State.ACTIVE and math.isfinite(sp)) else 3
+        v["TargetGear"] = int(sp) if (self.state is _ACTIVE and math.isfinite(sp)) else 3
         v["PositionFresh"] = int(self.pos_fresh)
         v["SetpointFresh"] = int(self.sp_fresh)
         v["LoggingDegraded"] = int(self.logging_degraded)
-        v["RejectedCrc"] = min(c.crc, _SAT8)
-        v["RejectedCounter"] = min(c.counter, _SAT8)
-        v["RejectedLength"] = min(c.length, _SAT8)
-        v["RejectedRange"] = min(c.range, _SAT8)
-        v["RejectedUnknown"] = min(c.unknown, _SAT8)
-        v["MissedTicks"] = min(self.missed_ticks, _SAT8)
+        # (no min(): it makes an iterator per call)
+        v["RejectedCrc"] = c.crc if c.crc < _SAT8 else _SAT8
+        v["RejectedCounter"] = c.counter if c.counter < _SAT8 else _SAT8
+        v["RejectedLength"] = c.length if c.length < _SAT8 else _SAT8
+        v["RejectedRange"] = c.range if c.range < _SAT8 else _SAT8
+        v["RejectedUnknown"] = c.unknown if c.unknown < _SAT8 else _SAT8
+        v["MissedTicks"] = self.missed_ticks if self.missed_ticks < _SAT8 else _SAT8
         return v
 
     def estimate_values(self) -> dict[str, float]:
         est = self.observer.estimate
         v = self._est_values
-        v["EstPressure1"] = _clip(float(est.pressures_pa[0]), 0.0, 1.3e6)
-        v["EstPressure2"] = _clip(float(est.pressures_pa[1]), 0.0, 1.3e6)
+        p = self._pressures()
+        v["EstPressure1"] = _clip(p[0], 0.0, 1.3e6)
+        v["EstPressure2"] = _clip(p[1], 0.0, 1.3e6)
         v["EstVelocity"] = _clip(est.velocity_m_s, -3.2, 3.2)
         v["EstPosition"] = _clip(est.position_m, -0.03, 0.03)
         return v

@@ -43,10 +43,10 @@ import can
 
 from .core import RuntimeCore, State, StateChange
 from .errors import ConfigError
-from .framelog import FrameLog
+from .framelog import REC_TX, FrameLog
 from .realtime import apply_realtime
 from .recorder import Recorder, build_report
-from .rt import BusLink, ReloadFlag, StopFlag, accepted_ids, own_echo_ids
+from .rt import BusLink, ReloadFlag, StopFlag, accepted_ids, open_raw, own_echo_ids, uses_raw_io
 from .scheduler import RateKeeper
 from .sdnotify import Notifier, WatchdogGate
 from .sil import gear_names
@@ -54,7 +54,19 @@ from .sil import gear_names
 log = logging.getLogger("hil_runtime.daemon")
 
 SIGNAL_COLUMNS = ("t_s", "state", "z_mm", "est_x_mm", "est_v_m_s", "est_p1_kpa", "est_p2_kpa", "cmd0", "cmd1",
-                  "setpoint")
+                  "setpoint", "deadline", "late_us")  # deadline: the scheduler's index; late_us: woke - deadline
+#: records the loop may be ahead of the log writer thread (frames and signal rows: ~3 s at 1 kHz)
+LOG_RING_SLOTS = 16384
+_NAN = math.nan
+
+
+def _state_name(i: int) -> str:
+    return State(i).name
+
+
+def _raw_opener(config: Any, consumed: Sequence[str]) -> Any:
+    f = config.frames
+    return open_raw(config, consumed, (f.command.message, f.status.message, f.estimate.message))
 
 
 def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = None,
@@ -65,108 +77,39 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
 
     :param overrides: the ``--set`` overrides ``config`` was loaded with (a reload applies them again).
     :param reload: reload requests (default: one that SIGHUP sets, installed from the main thread).
-    :param opener: ``(config, consumed) -> bus`` (default :func:`~hil_runtime.rt.open_bus`).
+    :param opener: ``(config, consumed) -> bus`` (default: ``bus.io``'s, :func:`~hil_runtime.rt.open_raw`
+        or :func:`~hil_runtime.rt.open_bus`); a bus with ``next_frame`` is used as a raw link.
     :param notifier: systemd notifications (default: from ``NOTIFY_SOCKET``, a no-op without it).
     :raises BusError: the bus cannot be opened at start-up.
     """
     out = Path(out_dir)
-    dt = 1.0 / config.loop.rate_hz
-    rig = _Rig(config)
-    core = rig.core
-    max_ticks = int(min(duration_s or 600.0, 600.0) * config.loop.rate_hz) + 16
-    rec = Recorder(capacity_ticks=max_ticks, max_ticks=max_ticks)
-    core.truth_sink = rec.truth_sink
     stop = stop if stop is not None else StopFlag()
-    link = BusLink(config, rig.consumed, opener=opener)
-    link.open()  # BusError: a start failure
-    skip, accept = rig.skip, rig.accept
     notifier = notifier if notifier is not None else Notifier()
     reload, restore_sighup = _reload_flag(reload)
-    life = _Lifecycle(notifier, reload, config.path, overrides)
-    flog = FrameLog(out, config.logging.frame_format, flush_interval_s=config.logging.flush_interval_s,
-                    threaded=True, signal_columns=SIGNAL_COLUMNS if config.logging.signals else None,
-                    max_bytes=config.logging.max_bytes or 0, max_files=config.logging.max_files or 0,
-                    retry_interval_s=config.logging.retry_interval_s)
-    log.info("running %s on %s:%s at %.0f Hz, logging to %s", config.rig, config.bus.interface,
-             config.bus.channel, config.loop.rate_hz, out)
+    try:
+        loop = _Loop(config, out, duration_s, opener, _Lifecycle(notifier, reload, config.path, overrides))
+    except BaseException:
+        restore_sighup()
+        raise
+    life, link, flog, rec = loop.life, loop.link, loop.flog, loop.rec
+    log.info("running %s on %s:%s at %.0f Hz (%s), logging to %s", config.rig, config.bus.interface,
+             config.bus.channel, config.loop.rate_hz, "raw SocketCAN link" if loop.raw else "python-can", out)
     realtime = apply_realtime(config)  # after start-up: SCHED_FIFO, mlockall, gc.freeze ... (issue 6)
-    rk = RateKeeper(dt, spin_s=config.loop.spin_us * 1e-6)
-    frames: list = []
-    msgs: list = []
-    perf = time.perf_counter
-    prev_wake = None
-    t_origin = rk.start_s
+    loop.start_clock()
     try:
         while not stop:
-            rk.wait()
-            woke = rk.last_wakeup_s
-            period_err_us = abs((woke - prev_wake) - dt) * 1e6 if prev_wake is not None else 0.0
-            prev_wake = woke
-            t = woke - t_origin
-            if duration_s is not None and t >= duration_s:
+            loop.rk.wait()
+            if not loop.tick():
                 break
-            if not link.up and link.maintain(woke):  # re-open a lost bus when its backoff is due
-                if core.state in (State.SAFE, State.FAULT):
-                    log.warning("bus back; the daemon stays %s until inputs are fresh and it is re-enabled "
-                                "(Enable 0, then 1)", core.state.name)
-            core.missed_ticks = life.missed_before + rk.missed
-            core.logging_degraded = flog.degraded
-            t0 = perf()
-            link.receive(frames, msgs, skip, accept)
-            core.rx(t, frames)
-            t1 = perf()
-            core.observe()
-            t2 = perf()
-            core.control()
-            t3 = perf()
-            if link.up:  # while the bus is down nothing is encoded: the alive counters do not skip
-                for fid, data in core.tx():
-                    m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
-                    if link.send(m):
-                        msgs.append(m)
-                link.end_tick()
-            lost = link.take_lost()
-            if lost is not None:
-                core.bus_fault(lost)
-            t4 = perf()
-            rec.record(core, period_err_us, (t0, t1, t2, t3, t4))
-            for m in msgs:
-                flog.frame(m)
-            if config.logging.signals:
-                est = core.observer.estimate
-                flog.signals((round(t, 6), core.state.name, _mm(core.z), _mm(est.position_m),
-                              round(est.velocity_m_s, 5), round(float(est.pressures_pa[0]) / 1e3, 3),
-                              round(float(est.pressures_pa[1]) / 1e3, 3), core.command[0], core.command[1],
-                              core.setpoint))
-            life.after_tick(core, link, woke, life.deadlines_before + rk.index, life.missed_before + rk.missed)
             if life.reload_pending:
-                new = life.poll_reload(core, t)
-                if new is not None:  # swap in one go, between two ticks, in a safe state
-                    old, rig = rig, new
-                    _carry_over(old.core, rig.core, t)
-                    config, core, skip, accept = rig.config, rig.core, rig.skip, rig.accept
-                    core.truth_sink = rec.truth_sink
-                    if (config.loop.rate_hz, config.loop.spin_us) != (old.config.loop.rate_hz, old.config.loop.spin_us):
-                        life.deadlines_before += rk.index
-                        life.missed_before += rk.missed
-                        dt = 1.0 / config.loop.rate_hz
-                        rk = RateKeeper(dt, spin_s=config.loop.spin_us * 1e-6)
-                    reopen = rig.bus_settings() != old.bus_settings()
-                    if reopen:
-                        if not link.reconfigure(config, rig.consumed):
-                            core.bus_fault(link.reason or "cannot re-open")
-                    else:
-                        link.config = config
-                    life.reload_applied(t, old.config, config, core, link, reopen)
-                    del old, new
-                    if not gc.isenabled():  # automatic GC off (realtime): collect the old rig now, in a safe state
-                        gc.collect()
+                loop.poll_reload()
     finally:
         # safe output on the way out, whatever stopped us; then close the bus and flush the
         # logs even if announcing failed
         reason = "shutdown" if stop.signum is None else f"signal {stop.signum}"
         restore_sighup()
         notifier.stopping(f"stopping: {reason}")
+        core = loop.core
         try:
             frames_out = core.shutdown(reason)
             life.log_changes(core)
@@ -175,7 +118,10 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
                           "timeout vents)", link.where)
             for fid, data in frames_out if link.bus is not None else ():
                 m = can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time())
-                link.bus.send(m, timeout=0.05)
+                if loop.raw:
+                    link.bus.send_message(m, timeout=0.05)
+                else:
+                    link.bus.send(m, timeout=0.05)
                 flog.frame(m)
         except Exception as exc:  # noqa: BLE001 - the bus and the logs must still be closed
             log.error("could not send the safe command on shutdown: %s", exc)
@@ -185,14 +131,16 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
             finally:
                 flog.close()
                 notifier.close()
+    config, rig = loop.config, loop.rig
     arrays = rec.arrays()
     names = gear_names(config)
     report = build_report(
         rig=config.rig, scenario=scenario_name, duration_s=float(arrays["t_s"][-1]) if arrays["t_s"].size else 0.0,
-        rate_hz=config.loop.rate_hz, core=core, arrays=arrays, missed=life.missed_before + rk.missed,
+        rate_hz=config.loop.rate_hz, core=core, arrays=arrays, missed=life.missed_before + loop.rk.missed,
         observer_type=config.observer.type,
         target_of=rig.controller.target_position, name_of=lambda v: names.get(int(v), str(v)),
-        extra={"mode": "realtime", "realtime": realtime, "tx_errors": link.tx_errors, "bus": link.summary(),
+        extra={"mode": "realtime", "io": "raw" if loop.raw else "python-can", "realtime": realtime,
+               "tx_errors": link.tx_errors, "bus": link.summary(),
                **life.report(), "logging_degraded": flog.was_degraded,
                "frame_log": str(flog.path), "logging": flog.stats(), "recorded_window_s": rec.window_s()},
     )
@@ -205,8 +153,193 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
     return report
 
 
-def _mm(v: float | None) -> float | str:
-    return "" if v is None else round(v * 1e3, 4)
+class _Loop:
+    """What the daemon runs: the rig, the bus link, the logs and the scheduler, and :meth:`tick`.
+
+    :meth:`tick` is one pass of the hot path after the scheduler's wait. With the raw link
+    (``bus.io: raw``) a steady tick makes no Python object: floats, the cached ints 0..256,
+    preallocated buffers, no for loops (each makes an iterator object); what runs once per
+    second (systemd status) or on an event (a state change, an error) may allocate.
+    tests/unit/test_alloc.py and ``hil-runtime bench alloc`` count it with memray.
+
+    :param clock: / :param sleep: the scheduler's (tests and the profiler run it in virtual time).
+    :param threaded_log: False: no log writer thread (the profiler drains the ring between ticks).
+    """
+
+    def __init__(self, config: Any, out: Path, duration_s: float | None, opener: Callable[..., Any] | None,
+                 life: _Lifecycle, *, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep, wall: Callable[[], float] = time.time,
+                 threaded_log: bool = True) -> None:
+        self.config = config
+        self.duration_s = duration_s
+        self.life = life
+        self._clock, self._sleep, self.wall = clock, sleep, wall
+        self.rig = rig = _Rig(config)
+        self.core = rig.core
+        max_ticks = int(min(duration_s or 600.0, 600.0) * config.loop.rate_hz) + 16
+        self.rec = Recorder(capacity_ticks=max_ticks, max_ticks=max_ticks)
+        self.core.truth_sink = self.rec.truth_sink
+        if opener is None and uses_raw_io(config):  # bus.io: the raw SocketCAN link, or python-can's Bus
+            opener = _raw_opener
+        self.link = link = BusLink(config, rig.consumed, opener=opener, clock=clock)
+        link.open()  # BusError: a start failure
+        self.raw = hasattr(link.bus, "next_frame")
+        if self.raw:
+            rig.bind_raw_frames()
+        try:
+            self.flog = FrameLog(out, config.logging.frame_format, flush_interval_s=config.logging.flush_interval_s,
+                                 threaded=threaded_log,
+                                 signal_columns=SIGNAL_COLUMNS if config.logging.signals else None,
+                                 max_bytes=config.logging.max_bytes or 0, max_files=config.logging.max_files or 0,
+                                 retry_interval_s=config.logging.retry_interval_s, ring_slots=LOG_RING_SLOTS,
+                                 state_names=_state_name)
+        except BaseException:
+            link.close()
+            raise
+        self.ring = self.flog.ring
+        self.signals = bool(config.logging.signals)
+        self.frames: list = []
+        self.msgs: list = []
+        self.start_clock()
+
+    def start_clock(self) -> None:
+        """A fresh tick grid from now (after the start-up work)."""
+        config = self.config
+        self.dt = 1.0 / config.loop.rate_hz
+        self.rk = RateKeeper(self.dt, clock=self._clock, sleep=self._sleep, spin_s=config.loop.spin_us * 1e-6)
+        self.lock = _PhaseLock(config, self.link)
+        self.prev_wake = _NAN
+        self.t_origin = self.rk.start_s
+
+    def tick(self) -> bool:
+        """One tick at the deadline just waited for; False when ``duration_s`` is reached (nothing done)."""
+        rk = self.rk  # (one name per line: unpacking a tuple may make an iterator object)
+        link = self.link
+        core = self.core
+        ring = self.ring
+        life = self.life
+        flog = self.flog
+        perf = time.perf_counter
+        wall = self.wall
+        woke = rk.last_wakeup_s
+        prev = self.prev_wake
+        period_err_us = abs((woke - prev) - self.dt) * 1e6 if prev == prev else 0.0
+        self.prev_wake = woke
+        t = woke - self.t_origin
+        if self.duration_s is not None and t >= self.duration_s:
+            return False
+        if not link.up and link.maintain(woke):  # re-open a lost bus when its backoff is due
+            if core.state in (State.SAFE, State.FAULT):
+                log.warning("bus back; the daemon stays %s until inputs are fresh and it is re-enabled "
+                            "(Enable 0, then 1)", core.state.name)
+        core.missed_ticks = life.missed_before + rk.missed
+        core.logging_degraded = flog.degraded or ring.full
+        raw = self.raw
+        t0 = perf()
+        if raw:
+            core.rx_begin(t)
+            link.receive_raw(core, ring)
+            if self.lock.on and link.watch_ts == link.watch_ts:
+                rk.align(link.watch_ts - (wall() - self._clock()), self.lock.lead_s)
+        else:
+            link.receive(self.frames, self.msgs, self.rig.skip, self.rig.accept)
+            core.rx(t, self.frames)
+            if self.lock.on:
+                self.lock.align_python_can(rk, self.msgs, wall() - self._clock())
+        t1 = perf()
+        core.observe()
+        t2 = perf()
+        core.control()
+        t3 = perf()
+        if link.up:  # while the bus is down nothing is encoded: the alive counters do not skip
+            slots = core.tx_into()
+            if raw:
+                n = len(slots)
+                i = 0
+                while i < n:
+                    sl = slots[i]
+                    if link.send_raw(sl.buf):
+                        ring.put_frame(REC_TX, 0, wall(), sl.frame_id, sl.length, sl.buf, 8)
+                    i += 1
+            else:
+                for sl in slots:
+                    m = can.Message(arbitration_id=sl.frame_id, data=sl.data, is_extended_id=False, timestamp=wall())
+                    if link.send(m):
+                        self.msgs.append(m)
+            link.end_tick()
+        lost = link.take_lost()
+        if lost is not None:
+            core.bus_fault(lost)
+        t4 = perf()
+        self.rec.record_times(core, period_err_us, t0, t1, t2, t3, t4)
+        if not raw:
+            for m in self.msgs:
+                flog.frame(m)
+        if self.signals:
+            est = core.observer.estimate
+            p = core._pressures()
+            z = core.z
+            u = core.u
+            ring.put_signals(t, core.state, _NAN if z is None else z, est.position_m, est.velocity_m_s, p[0], p[1],
+                             u[0], u[1], core.setpoint, life.deadlines_before + rk.deadlines, rk.last_lateness_s)
+        life.after_tick(core, link, woke, life.deadlines_before + rk.deadlines, life.missed_before + rk.missed)
+        return True
+
+    def poll_reload(self) -> None:
+        """Drive a SIGHUP reload; a new rig is swapped in at once, between two ticks, in a safe state."""
+        life, link, rec = self.life, self.link, self.rec
+        t = self.core.t_s
+        new = life.poll_reload(self.core, t)
+        if new is None:
+            return
+        old, rig = self.rig, new
+        self.rig = rig
+        _carry_over(old.core, rig.core, t)
+        self.config = config = rig.config
+        self.core = core = rig.core
+        core.truth_sink = rec.truth_sink
+        self.signals = bool(config.logging.signals) and self.flog.signals_path is not None
+        reopen = rig.bus_settings() != old.bus_settings()
+        if reopen:
+            if not link.reconfigure(config, rig.consumed):
+                core.bus_fault(link.reason or "cannot re-open")
+        else:
+            link.config = config
+        if self.raw:
+            rig.bind_raw_frames()
+        self.lock = _PhaseLock(config, link)
+        if (config.loop.rate_hz, config.loop.spin_us) != (old.config.loop.rate_hz, old.config.loop.spin_us):
+            life.deadlines_before += self.rk.index
+            life.missed_before += self.rk.missed
+            t_origin = self.t_origin
+            self.start_clock()
+            self.t_origin = t_origin  # the tick times run on
+        life.reload_applied(t, old.config, config, core, link, reopen)
+        del old, new
+        if not gc.isenabled():  # automatic GC off (realtime): collect the old rig now, in a safe state
+            gc.collect()
+
+
+class _PhaseLock:
+    """``loop.phase_lock_us``: the tick grid follows the position frames' receive times
+    (:meth:`~hil_runtime.scheduler.RateKeeper.align`), so a tick starts that long after the
+    ECU's frame arrived instead of anywhere up to a period later."""
+
+    def __init__(self, config: Any, link: BusLink) -> None:
+        us = config.loop.phase_lock_us
+        self.on = us is not None
+        self.lead_s = (us or 0.0) * 1e-6
+        self.pos_id = config.db.get_message_by_name(config.frames.position.message).frame_id
+        link.watch_id = float(self.pos_id) if self.on else -1.0
+
+    def align_python_can(self, rk: RateKeeper, msgs: list, wall_minus_clock_s: float) -> None:
+        """The python-can path: the last position frame's receive timestamp (epoch s)."""
+        ts = None
+        for m in msgs:
+            if m.arbitration_id == self.pos_id and not m.is_extended_id:
+                ts = m.timestamp
+        if ts:
+            rk.align(ts - wall_minus_clock_s, self.lead_s)
 
 
 # --------------------------------------------------------------------------- lifecycle
@@ -227,8 +360,20 @@ class _Rig:
         f = config.frames
         truth = f.truth.messages if f.truth is not None else []
         self.consumed = [f.position.message, f.setpoint.message, *truth]
+        self._raw_frames: list[bytearray] = []
         self.skip = own_echo_ids(config, [f.command.message, f.status.message, f.estimate.message])
         self.accept = accepted_ids(config, self.consumed)
+
+    def bind_raw_frames(self) -> None:
+        """With the raw link: the core encodes each frame's payload straight into a SocketCAN
+        ``can_frame`` that the loop sends as it is (made once here)."""
+        from .rawcan import RawCanLink
+
+        core = self.core
+        for slot in (core.slot_cmd, core.slot_status, core.slot_est):
+            frame = RawCanLink.make_frame(slot.frame_id, slot.length)
+            core.set_tx_buffer(slot, frame, 8)
+            self._raw_frames.append(frame)
 
     def bus_settings(self) -> tuple:
         """What the open bus link depends on: the bus section (the retry and failure settings

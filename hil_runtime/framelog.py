@@ -27,6 +27,10 @@ and when:
 * **Backlog.** If the thread falls behind by ``max_queue`` items (a stalled
   disk), further items are dropped and counted, and the log is degraded until
   the queue has drained.
+* **The daemon's hot path** hands its frames and signal rows over through a
+  :class:`RecordRing` (``ring_slots``): fixed-size records in one preallocated
+  buffer, written by the loop thread without making a Python object, read and
+  turned into python-can Messages and CSV rows by the writer thread.
 """
 
 from __future__ import annotations
@@ -34,9 +38,11 @@ from __future__ import annotations
 import csv
 import errno
 import logging
+import math
 import os
 import queue
 import re
+import struct
 import threading
 import time
 from pathlib import Path
@@ -454,6 +460,120 @@ class _CsvStream(_Stream):
         self.writer.writerow(row)
 
 
+# --------------------------------------------------------------------------- the hot-path ring
+
+#: record kinds in a :class:`RecordRing` slot (byte 0)
+REC_RX, REC_TX, REC_SIGNALS = 1, 2, 3
+#: frame flags (byte 1)
+FLAG_EXTENDED, FLAG_ERROR, FLAG_REMOTE = 1, 2, 4
+# a frame: kind, flags, dlc, 5 pad bytes, timestamp (s), id (a float: see RecordRing), 8 data bytes
+_FRAME_REC = struct.Struct("=BBB5xdd8B")
+# a signal row: kind, 7 pad bytes, then the SIGNAL_VALUES floats
+SIGNAL_VALUES = ("t_s", "state", "z_m", "est_x_m", "est_v_m_s", "est_p1_pa", "est_p2_pa", "cmd0", "cmd1",
+                 "setpoint", "deadline", "late_s")
+_SIGNAL_REC = struct.Struct(f"=B7x{len(SIGNAL_VALUES)}d")
+_SLOT_BYTES = max(_FRAME_REC.size, _SIGNAL_REC.size)
+_NAN = math.nan
+
+
+class RecordRing:
+    """Single-producer, single-consumer ring of fixed-size records in one ``bytearray``.
+
+    The producer (the daemon's loop thread) writes a record with one ``struct.pack_into``
+    into a slot's memoryview and then publishes it by moving :attr:`head`; the consumer
+    (the log writer thread) reads from :attr:`tail` up to ``head`` and moves ``tail``. Slot
+    views, and the successor of every slot index, are built once: a put makes no Python
+    object (CPython caches the ints 0..256 only, so indices advance by table lookup, never
+    by arithmetic; a frame id is carried as a float for the same reason). Both indices are
+    plain attributes: under the GIL their assignment is atomic, and the record bytes are
+    written before ``head`` moves. A full ring drops the new record and counts it.
+    """
+
+    def __init__(self, slots: int) -> None:
+        if slots < 2:
+            raise ValueError(f"a record ring needs at least 2 slots, got {slots}")
+        self.slots = slots
+        self.buf = bytearray(slots * _SLOT_BYTES)
+        mv = memoryview(self.buf)
+        self.views = tuple(mv[i * _SLOT_BYTES:(i + 1) * _SLOT_BYTES] for i in range(slots))
+        self._next = tuple((i + 1) % slots for i in range(slots))
+        self.head = 0  # next slot the producer writes
+        self.tail = 0  # next slot the consumer reads
+        self.dropped = 0.0  # records dropped on a full ring (a float: no object per count)
+        self.full = False  # set by a drop, cleared by the consumer once half the ring is free
+
+    def put_frame(self, kind: int, flags: int, timestamp: float, can_id: float, dlc: int,
+                  src: Any, data_offset: int) -> bool:
+        """One frame whose 8 data bytes are ``src[data_offset:data_offset + 8]`` (a can_frame's
+        data field: always 8 bytes, ``dlc`` says how many count). False if the ring is full."""
+        h = self.head
+        n = self._next[h]
+        if n == self.tail:
+            self.dropped += 1.0
+            self.full = True
+            return False
+        d = data_offset
+        _FRAME_REC.pack_into(self.views[h], 0, kind, flags, dlc, timestamp, can_id, src[d], src[d + 1],
+                             src[d + 2], src[d + 3], src[d + 4], src[d + 5], src[d + 6], src[d + 7])
+        self.head = n
+        return True
+
+    def put_signals(self, t_s: float, state: float, z_m: float, x_m: float, v_m_s: float, p1_pa: float,
+                    p2_pa: float, cmd0: float, cmd1: float, setpoint: float, deadline: float = _NAN,
+                    late_s: float = _NAN) -> bool:
+        """One signal row (:data:`SIGNAL_VALUES`; NaN: none). False if the ring is full."""
+        h = self.head
+        n = self._next[h]
+        if n == self.tail:
+            self.dropped += 1.0
+            self.full = True
+            return False
+        _SIGNAL_REC.pack_into(self.views[h], 0, REC_SIGNALS, t_s, state, z_m, x_m, v_m_s, p1_pa, p2_pa, cmd0,
+                              cmd1, setpoint, deadline, late_s)
+        self.head = n
+        return True
+
+    def pending(self) -> int:
+        h, t = self.head, self.tail
+        return h - t if h >= t else h + self.slots - t
+
+    def take(self, each: Any) -> int:
+        """Consumer: ``each(record)`` for every published record (a decoded tuple), one at a time,
+        freeing each slot after its call; returns how many. (One at a time: a consumer holding
+        many decoded floats at once would empty CPython's float free list, and the producer's
+        floats would then be allocated.)"""
+        t = self.tail
+        h = self.head
+        n = 0
+        while t != h:
+            v = self.views[t]
+            each(_SIGNAL_REC.unpack_from(v) if v[0] == REC_SIGNALS else _FRAME_REC.unpack_from(v))
+            t = self._next[t]
+            self.tail = t
+            n += 1
+        return n
+
+
+def frame_message(rec: tuple) -> can.Message:
+    """A python-can Message from a frame record of :class:`RecordRing`."""
+    kind, flags, dlc, ts, can_id = rec[0], rec[1], rec[2], rec[3], rec[4]
+    return can.Message(timestamp=ts, arbitration_id=int(can_id), is_extended_id=bool(flags & FLAG_EXTENDED),
+                       is_error_frame=bool(flags & FLAG_ERROR), is_remote_frame=bool(flags & FLAG_REMOTE),
+                       is_rx=kind == REC_RX, dlc=dlc, data=bytes(rec[5:5 + dlc]))
+
+
+def _num(v: float, digits: int) -> Any:
+    return "" if v != v else round(v, digits)
+
+
+def signal_row(rec: tuple, state_names: Any) -> tuple:
+    """The signals.csv row of a signal record (units as the CSV header says: mm, kPa)."""
+    _, t, state, z, x, v, p1, p2, c0, c1, sp, deadline, late = rec
+    return (round(t, 6), state_names(int(state)), _num(z * 1e3, 4), _num(x * 1e3, 4), _num(v, 5),
+            _num(p1 / 1e3, 3), _num(p2 / 1e3, 3), c0, c1, "nan" if sp != sp else sp,
+            "" if deadline != deadline else int(deadline), _num(late * 1e6, 1))
+
+
 # --------------------------------------------------------------------------- the log
 
 
@@ -479,12 +599,15 @@ class FrameLog:
     :param max_files: keep only the newest this many files per log (0: all).
     :param retry_interval_s: after a failure, try a new file this often.
     :param max_queue: items the writer thread may fall behind before new ones are dropped.
+    :param ring_slots: > 0: a :class:`RecordRing` of this many records (:attr:`ring`) for the
+        hot path's frames and signal rows, drained by the writer thread (or by :meth:`drain_ring`).
+    :param state_names: ``state number -> text`` for the signal rows of the ring.
     """
 
     def __init__(self, directory: Path, fmt: str = "blf", *, flush_interval_s: float = 1.0,
                  threaded: bool = True, signal_columns: tuple[str, ...] | None = None,
                  max_bytes: int = 0, max_files: int = 0, retry_interval_s: float = 5.0,
-                 max_queue: int = MAX_QUEUE) -> None:
+                 max_queue: int = MAX_QUEUE, ring_slots: int = 0, state_names: Any = str) -> None:
         if fmt not in _WRITERS:
             raise ValueError(f"frame_format {fmt!r}: valid: {', '.join(_WRITERS)}")
         self.directory = Path(directory)
@@ -500,6 +623,9 @@ class FrameLog:
         self._streams = [s for s in (self._frames, self._signals) if s is not None]
         self.path = self._frames.path_for(0)
         self.signals_path = self._signals.path_for(0) if self._signals is not None else None
+        self.ring = RecordRing(ring_slots) if ring_slots > 0 else None
+        self._state_names = state_names
+        self._ring_dropped_seen = 0.0
         self._lock = threading.Lock()  # degraded bookkeeping (writer thread and, on overflow, the loop)
         self._overflow = False
         self._max_queue = max_queue
@@ -567,15 +693,43 @@ class FrameLog:
         else:
             self._drop()
 
-    def _drop(self) -> None:
-        self.dropped += 1
+    def _drop(self, n: int = 1, behind: str | None = None) -> None:
+        """``n`` items lost because the writer fell ``behind`` (default: the queue's limit)."""
+        self.dropped += n
         if not self._overflow:
+            behind = behind or f"{self._max_queue} items"
             with self._lock:
                 self._overflow = True
-                self.error = f"log writer fell behind by {self._max_queue} items"
+                self.error = f"log writer fell behind by {behind}"
                 self._update()
-            log.error("logging degraded: the log writer fell behind by %d items (a slow or stalled disk?); "
-                      "control continues; new items are dropped and counted until it catches up", self._max_queue)
+            log.error("logging degraded: the log writer fell behind by %s (a slow or stalled disk?); control "
+                      "continues; new items are dropped and counted until it catches up", behind)
+
+    def drain_ring(self) -> None:
+        """Write what the ring holds (the writer thread calls this; also usable without it)."""
+        ring = self.ring
+        if ring is None:
+            return
+        if ring.dropped != self._ring_dropped_seen:  # the loop found the ring full
+            new = int(ring.dropped - self._ring_dropped_seen)
+            self._ring_dropped_seen = ring.dropped
+            self._drop(new, f"{ring.slots} records")
+        if not ring.take(self._write_record):
+            return
+        if ring.full and ring.pending() < ring.slots // 2:
+            ring.full = False
+        if self._overflow and (self._q is None or self._q.qsize() < self._max_queue // 2) and not ring.full:
+            with self._lock:
+                self._overflow = False
+                self._update()
+            log.info("logging: the log writer caught up (%d items dropped so far)", self.dropped)
+
+    def _write_record(self, rec: tuple) -> None:
+        if rec[0] == REC_SIGNALS:
+            if self._signals is not None:
+                self._signals.write(signal_row(rec, self._state_names))
+        else:
+            self._frames.write(frame_message(rec))
 
     def _inline_flush(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -614,12 +768,14 @@ class FrameLog:
         assert q is not None
         frames, signals = self._frames, self._signals
         interval = self.flush_interval_s
+        poll_s = 0.01 if self.ring is not None else 0.05  # the ring is polled, the queue wakes us
         while True:
             wait = self._last_flush + interval - time.monotonic()
             try:
-                item = q.get(timeout=min(max(wait, 0.0), 0.05)) if wait > 0 else q.get_nowait()
+                item = q.get(timeout=min(max(wait, 0.0), poll_s)) if wait > 0 else q.get_nowait()
             except queue.Empty:
                 item = None
+            self.drain_ring()  # before a flush or stop request: what the loop put before it is written
             if isinstance(item, can.Message):
                 frames.write(item)
             elif isinstance(item, _Control):
@@ -648,6 +804,7 @@ class FrameLog:
                 log.error("log writer did not finish within %g s; files hold what was flushed", timeout)
                 return
             self._thread = None
+        self.drain_ring()  # (inline mode, or a writer thread that failed)
         for s in self._streams:
             s.close()
 

@@ -1,7 +1,7 @@
 """Per-tick recording of internal signals, and the report built from it.
 
-The recorder appends into preallocated numpy columns (grown by doubling, so a
-tick costs a few scalar stores, not an allocation). Both the SIL runner and the
+The recorder appends into preallocated numpy columns (grown by doubling; a tick
+is one ``struct.pack_into`` of floats into a memoryview made once: no allocation). Both the SIL runner and the
 real-time daemon fill it the same way, so ``report.json`` has the same keys and
 meaning in both (issue 2).
 """
@@ -9,6 +9,7 @@ meaning in both (issue 2).
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import numpy as np
@@ -28,47 +29,104 @@ _TRUTH_MAP = {
 }
 
 
+_CHUNK_ROWS = 128  # rows per memoryview: every offset inside a chunk is a prebuilt int
+
+
 class _Columns:
-    """Rows of float columns; grows by doubling up to ``max_rows``, then keeps the newest half."""
+    """Rows of float columns; grows by doubling up to ``max_rows``, then keeps the newest half.
+
+    A row is written with :meth:`begin_row` and one ``struct.pack_into(self.mv, self.off, ...)``
+    of all columns: it makes no Python object (the chunk memoryviews, the row offsets and the
+    chunk successors are built when the storage is (re)built; ints above 256 are new objects in
+    CPython, so none is computed per row).
+    """
 
     def __init__(self, names: tuple[str, ...], capacity: int, max_rows: int | None = None) -> None:
         self.names = names
         self.index = {n: i for i, n in enumerate(names)}
-        self.data = np.full((max(1, capacity), len(names)), np.nan)
-        self.n = 0
+        self.struct = struct.Struct(f"={len(names)}d")
+        self._row_off = tuple(r * self.struct.size for r in range(_CHUNK_ROWS))
         self.max_rows = max_rows
         self.dropped = 0
+        self._n = 0.0  # rows (a float: no int object per row)
+        self._build(np.full((max(1, capacity), len(names)), np.nan), 0)
+
+    def _build(self, data: np.ndarray, n: int) -> None:
+        """Use ``data`` with ``n`` rows filled; the next row goes to row ``n``."""
+        self.data = data
+        rows = data.shape[0]
+        flat = memoryview(data).cast("B")
+        step = _CHUNK_ROWS * self.struct.size
+        self._chunks = [flat[i * step:(i + 1) * step] for i in range((rows + _CHUNK_ROWS - 1) // _CHUNK_ROWS)]
+        self._rows_in = tuple(min(_CHUNK_ROWS, rows - i * _CHUNK_ROWS) for i in range(len(self._chunks)))
+        self._succ = tuple(range(1, len(self._chunks) + 1))
+        self._n = float(n)
+        self._c = n // _CHUNK_ROWS  # chunk of the next row, and its row in the chunk
+        self._r = n % _CHUNK_ROWS
+        self.mv = self._chunks[0]
+        self.off = 0
+
+    @property
+    def n(self) -> int:
+        return int(self._n)
+
+    def begin_row(self) -> None:
+        """Point :attr:`mv` / :attr:`off` at the next row (pack all columns there)."""
+        c = self._c
+        if c == len(self._chunks):
+            self._make_room()
+            c = self._c
+        r = self._r
+        self.mv = self._chunks[c]
+        self.off = self._row_off[r]
+        r += 1
+        if r == self._rows_in[c]:
+            self._c = self._succ[c]
+            r = 0
+        self._r = r
+        self._n += 1.0
+
+    def _make_room(self) -> None:
+        n = self.n
+        if self.max_rows is not None and n >= self.max_rows:
+            keep = n // 2
+            self.data[:keep] = self.data[n - keep: n]
+            self.data[keep:] = np.nan
+            self.dropped += n - keep
+            self._build(self.data, keep)
+            return
+        grown = np.full((2 * self.data.shape[0], len(self.names)), np.nan)
+        grown[:n] = self.data[:n]
+        self._build(grown, n)
 
     def row(self) -> np.ndarray:
-        if self.n == self.data.shape[0]:
-            if self.max_rows is not None and self.n >= self.max_rows:
-                keep = self.n // 2
-                self.data[:keep] = self.data[self.n - keep: self.n]
-                self.dropped += self.n - keep
-                self.n = keep
-                r = self.data[self.n]
-                self.n += 1
-                return r
-            grown = np.full((2 * self.data.shape[0], len(self.names)), np.nan)
-            grown[: self.n] = self.data
-            self.data = grown
-        r = self.data[self.n]
-        self.n += 1
-        return r
+        """The next row as a numpy view (allocates: for code off the hot path)."""
+        self.begin_row()
+        return self.data[self.n - 1]
 
     def col(self, name: str) -> np.ndarray:
         return self.data[: self.n, self.index[name]]
 
 
+_NAN = math.nan
+_TRUTH_SIGNALS = tuple(_TRUTH_MAP)  # fed by the core's truth frames (iterated without a for loop)
+_TRUTH_COL = tuple(TRUTH_COLUMNS.index(_TRUTH_MAP[k]) for k in _TRUTH_SIGNALS)
+
+
 class Recorder:
-    """Records what the daemon core saw and did, tick by tick, plus received truth."""
+    """Records what the daemon core saw and did, tick by tick, plus received truth.
+
+    :meth:`record` and :meth:`truth_sink` run every tick of the daemon's hot path: they make
+    no Python object (floats, prebuilt offsets, ``struct.pack_into``; see :class:`_Columns`).
+    """
 
     def __init__(self, capacity_ticks: int = 20_000, max_ticks: int | None = None) -> None:
         # a daemon running for days keeps a bounded window (the frame log keeps everything)
         self.ticks = _Columns(TICK_COLUMNS, capacity_ticks, max_ticks)
         self.truth = _Columns(TRUTH_COLUMNS, max(16, capacity_ticks // 10),
                               None if max_ticks is None else max(16, max_ticks // 5))
-        self._pending: dict[str, float] = {}
+        self._tv = [_NAN] * len(TRUTH_COLUMNS)  # the truth row being collected (NaN: not seen)
+        self._pending = False
         self._truth_t = math.nan
 
     # the core calls this for monitor-only (truth) frames
@@ -76,47 +134,62 @@ class Recorder:
         if self._pending and t_s != self._truth_t:
             self._flush_truth()
         self._truth_t = t_s
-        for sig, v in values.items():
-            col = _TRUTH_MAP.get(sig)
-            if col is not None:
-                self._pending[col] = v
-        if "p1_pa" in self._pending and "x_m" in self._pending:
+        tv = self._tv
+        i = 0
+        while i < len(_TRUTH_SIGNALS):
+            v = values.get(_TRUTH_SIGNALS[i])
+            if v is not None:
+                tv[_TRUTH_COL[i]] = v
+                self._pending = True
+            i += 1
+        if tv[1] == tv[1] and tv[5] == tv[5]:  # p1 and x seen: the row is complete
             self._flush_truth()
 
     def _flush_truth(self) -> None:
-        r = self.truth.row()
-        r[:] = np.nan
-        r[0] = self._truth_t
-        idx = self.truth.index
-        for k, v in self._pending.items():
-            r[idx[k]] = v
-        self._pending.clear()
+        tv = self._tv
+        cols = self.truth
+        cols.begin_row()
+        cols.struct.pack_into(cols.mv, cols.off, self._truth_t, tv[1], tv[2], tv[3], tv[4], tv[5], tv[6])
+        i = 0
+        while i < len(tv):
+            tv[i] = _NAN
+            i += 1
+        self._pending = False
 
     def record(self, core: RuntimeCore, period_err_us: float = 0.0,
                stamps: tuple[float, float, float, float, float] | None = None) -> None:
         """One tick. ``stamps``: perf-counter seconds before rx, after rx, observer, controller and tx."""
-        r = self.ticks.row()
-        est = core.observer.estimate
-        r[0] = core.t_s
-        r[1] = core.z if core.z is not None else math.nan
-        r[2] = est.position_m if core.observer_started else math.nan
-        r[3] = est.velocity_m_s if core.observer_started else math.nan
-        r[4] = est.pressures_pa[0] if core.observer_started else math.nan
-        r[5] = est.pressures_pa[1] if core.observer_started else math.nan
-        cmd = core.command
-        r[6] = cmd[0]
-        r[7] = cmd[1] if cmd.shape[0] > 1 else math.nan
-        r[8] = int(core.state)
-        r[9] = core.setpoint
-        r[10] = 1.0 if core.enable else 0.0
-        r[11] = period_err_us
         if stamps is not None:
-            t0, t1, t2, t3, t4 = stamps
-            r[12] = (t4 - t0) * 1e6
-            r[13] = (t1 - t0) * 1e6
-            r[14] = (t2 - t1) * 1e6
-            r[15] = (t3 - t2) * 1e6
-            r[16] = (t4 - t3) * 1e6
+            t0 = stamps[0]
+            t1 = stamps[1]
+            t2 = stamps[2]
+            t3 = stamps[3]
+            t4 = stamps[4]
+            self.record_times(core, period_err_us, t0, t1, t2, t3, t4)
+        else:
+            self.record_times(core, period_err_us, _NAN, _NAN, _NAN, _NAN, _NAN)
+
+    def record_times(self, core: RuntimeCore, period_err_us: float, t0: float, t1: float, t2: float, t3: float,
+                     t4: float) -> None:
+        """:meth:`record` with the five stamps as arguments (the daemon's form: no tuple)."""
+        est = core.observer.estimate
+        started = core.observer_started
+        if started:
+            p = core._pressures()
+            x = est.position_m
+            v = est.velocity_m_s
+            p1 = p[0]
+            p2 = p[1] if len(p) > 1 else _NAN
+        else:
+            x = v = p1 = p2 = _NAN
+        z = core.z
+        u = core.u
+        cols = self.ticks
+        cols.begin_row()
+        cols.struct.pack_into(
+            cols.mv, cols.off, core.t_s, _NAN if z is None else z, x, v, p1, p2, u[0], u[1] if len(u) > 1 else _NAN,
+            core.state, core.setpoint, 1.0 if core.enable else 0.0, period_err_us,
+            (t4 - t0) * 1e6, (t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, (t4 - t3) * 1e6)
 
     def window_s(self) -> float:
         t = self.ticks.col("t_s")

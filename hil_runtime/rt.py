@@ -17,6 +17,7 @@ from typing import Any
 import can
 
 from .errors import BusError
+from .framelog import REC_RX as _REC_RX
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,28 @@ def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
         raise BusError(f"cannot open bus {b.interface}:{b.channel}: {exc}") from exc
 
 
+def uses_raw_io(config: Any) -> bool:
+    """Whether the daemon's loop uses :class:`~hil_runtime.rawcan.RawCanLink` (``bus.io``)."""
+    io = config.bus.io
+    return io == "raw" or (io == "auto" and config.bus.interface == "socketcan")
+
+
+def open_raw(config: Any, consumed: Iterable[str], sent: Iterable[str] = ()) -> Any:
+    """Open the daemon's raw SocketCAN link (``bus.io: raw``): frames are read from a memory-mapped
+    receive ring without a Python object per frame. With ``bus.can_filters`` only the consumed
+    ids are passed on (as SocketCAN's kernel filters do for python-can); our own frames (``sent``,
+    which a packet socket sees too) never are."""
+    from .rawcan import RawCanLink
+
+    b = config.bus
+    ids = frozenset(config.db.get_message_by_name(n).frame_id for n in consumed)
+    own = frozenset(config.db.get_message_by_name(n).frame_id for n in sent)
+    try:
+        return RawCanLink(b.channel, skip_ids=own, accept_ids=ids if b.can_filters else None)
+    except (OSError, ValueError) as exc:
+        raise BusError(f"cannot open bus {b.interface}:{b.channel} (io: raw): {exc}") from exc
+
+
 def accepted_ids(config: Any, consumed: Iterable[str]) -> frozenset[int] | None:
     """IDs :func:`drain` keeps when the kernel does not filter (None: keep everything).
 
@@ -77,6 +100,7 @@ def own_echo_ids(config: Any, sent: Iterable[str]) -> frozenset[int]:
 
 
 MAX_FRAMES_PER_TICK = 512  # a flood cannot stretch one tick without bound; the rest waits
+_MAX_FRAMES_F = float(MAX_FRAMES_PER_TICK)
 
 
 def drain(bus: can.BusABC, out: list, msgs: list | None = None, skip_ids: frozenset[int] = frozenset(),
@@ -419,13 +443,68 @@ class BusLink:
         try:
             self.bus.send(msg, timeout=0)
         except (can.CanError, OSError) as exc:
-            self.tx_errors += 1
+            self._send_failed(exc)
+            return False
+        return True
+
+    def _send_failed(self, exc: BaseException) -> None:
+        self.tx_errors += 1
+        if is_down_error(exc):
+            self._lose(f"send failed: {exc}")
+        else:
+            self._tick_error = f"send failed: {exc}"
+            if self.tx_errors == 1 or self.tx_errors % 1000 == 0:
+                log.warning("send failed on %s (%d so far): %s", self.where, self.tx_errors, exc)
+
+    # ------------------------------------------------------------------ per tick, raw link (bus.io: raw)
+    #: the receive time (epoch s) of the last frame with id :attr:`watch_id` in the last receive_raw (NaN: none)
+    watch_ts = math.nan
+    watch_id = -1.0
+
+    def receive_raw(self, core: Any, ring: Any) -> None:
+        """Drain a :class:`~hil_runtime.rawcan.RawCanLink` straight into ``core.rx_frame`` (the payload
+        is checked in the receive ring itself) and into the frame-log ``ring``; no Python object is
+        made per frame. Error frames are judged as in :meth:`receive` (that path allocates)."""
+        self.watch_ts = math.nan
+        bus = self.bus
+        if not self.up or bus is None:
+            return
+        left = _MAX_FRAMES_F
+        try:
+            mv = bus.next_frame()
+            while mv is not None:
+                if bus.is_error:
+                    self._error_frames((bus.message(),))
+                elif bus.is_extended:  # no consumed message has a 29-bit id (as RxRouter.receive counts it)
+                    core.counters.unknown += 1
+                elif not bus.is_remote:
+                    cid = bus.can_id
+                    off = bus.data_offset
+                    core.rx_frame(cid, mv, off, bus.dlc)
+                    if cid == self.watch_id:
+                        self.watch_ts = bus.timestamp
+                    if ring is not None:
+                        ring.put_frame(_REC_RX, 0, bus.timestamp, cid, bus.dlc, mv, off)
+                bus.release()
+                left -= 1.0
+                if left <= 0.0:  # a flood: the rest waits for the next tick
+                    break
+                mv = bus.next_frame()
+        except OSError as exc:
+            self.rx_errors += 1
             if is_down_error(exc):
-                self._lose(f"send failed: {exc}")
+                self._lose(f"receive failed: {exc}")
             else:
-                self._tick_error = f"send failed: {exc}"
-                if self.tx_errors == 1 or self.tx_errors % 1000 == 0:
-                    log.warning("send failed on %s (%d so far): %s", self.where, self.tx_errors, exc)
+                self._tick_error = f"receive failed: {exc}"
+
+    def send_raw(self, frame: bytearray) -> bool:
+        """Send one 16-byte ``can_frame`` on the raw link; False if not sent (as :meth:`send`)."""
+        if not self.up or self.bus is None:
+            return False
+        try:
+            self.bus.send(frame)
+        except OSError as exc:
+            self._send_failed(exc)
             return False
         return True
 

@@ -59,7 +59,9 @@ class RateKeeper:
         self._sleep = sleep
         self._idle = idle
         self.start_s = clock()
-        self.index = 0  # index of the deadline last waited for
+        # index of the deadline last waited for, as a float: the loop then makes no int
+        # object per tick (ints above 256 are new objects in CPython; floats reuse a free list)
+        self.deadlines = 0.0
         self.missed = 0  # periods skipped because a tick overran
         self.last_wakeup_s = self.start_s
         self.last_lateness_s = 0.0  # wake-up time minus deadline of the last tick
@@ -67,7 +69,12 @@ class RateKeeper:
         self.late_wakeups = 0  # sleeps that ended past the deadline itself (the spin could not absorb them)
         self.phase_error_s = 0.0  # last phase error seen by align()
 
-    def deadline(self, index: int) -> float:
+    @property
+    def index(self) -> int:
+        """Index of the deadline last waited for (deadlines passed so far, run or skipped)."""
+        return int(self.deadlines)
+
+    def deadline(self, index: float) -> float:
         return self.start_s + index * self.period_s
 
     def align(self, event_s: float, lead_s: float, gain: float = 0.05, max_step_s: float = 5e-6) -> float:
@@ -99,14 +106,14 @@ class RateKeeper:
         on the latest passed deadline's slot, so the loop never bursts.
         """
         now = self._clock()
-        nxt = self.index + 1
-        target = self.deadline(nxt)
+        nxt = self.deadlines + 1.0
+        target = self.start_s + nxt * self.period_s
         skipped = 0
         if now >= target + self.period_s:
             # overran: jump to the latest deadline that has passed
-            latest = int(math.floor((now - self.start_s) / self.period_s))
-            skipped = latest - nxt
-            nxt = latest
+            latest = math.floor((now - self.start_s) / self.period_s)
+            skipped = int(latest - nxt)
+            nxt = float(latest)
             target = self.deadline(nxt)
             self.missed += skipped
         else:
@@ -120,14 +127,15 @@ class RateKeeper:
                 wake_at = target - self.spin_s
                 self._sleep(remaining - self.spin_s)
                 after = self._clock()
-                self.last_oversleep_s = max(0.0, after - wake_at)
+                late = after - wake_at
+                self.last_oversleep_s = late if late > 0.0 else 0.0  # (max() makes an iterator)
                 if after >= target:
                     self.late_wakeups += 1
             else:
                 self.last_oversleep_s = 0.0
             while self._clock() < target:
                 pass
-        self.index = nxt
+        self.deadlines = nxt
         woke = self._clock()
         self.last_lateness_s = woke - target
         self.last_wakeup_s = woke

@@ -8,9 +8,11 @@ Contract (checked for every registered controller by tests/unit/test_contracts.p
   message), ``output_min`` / ``output_max``: their limits (0/1 for solenoids,
   volts for servo valves). ``discrete``: True if outputs are on/off states.
 * ``reset(reference, estimate)``: restart from the measured state so nothing jumps.
-* ``step(reference, estimate, dt_s)`` returns the command array (the same
-  preallocated array every call), clamped to the limits; a non-finite output
-  raises :class:`ControllerFault`, which the daemon turns into its safe state.
+* ``step(reference, estimate, dt_s)`` returns the command (the same preallocated
+  list of floats every call, in ``outputs`` order), clamped to the limits; a
+  non-finite output raises :class:`ControllerFault`, which the daemon turns into its
+  safe state. ``_step`` writes floats into that list; it runs every tick of the hot
+  path, so it should make no objects (no numpy element reads, no new containers).
 """
 
 from __future__ import annotations
@@ -18,8 +20,6 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
-
-import numpy as np
 
 from ..errors import HilError
 from ..observers.base import Estimate
@@ -39,30 +39,35 @@ class Controller(ABC):
     def __init__(self, params: Any, dt_s: float) -> None:
         self.params = params
         self.dt_s = float(dt_s)
-        self.command = np.zeros(len(self.outputs))
-        self._lo = np.asarray(self.output_min, dtype=float)
-        self._hi = np.asarray(self.output_max, dtype=float)
+        self._n = len(self.outputs)
+        self.command: list[float] = [0.0] * self._n
+        self._lo = tuple(float(v) for v in self.output_min)
+        self._hi = tuple(float(v) for v in self.output_max)
 
     def reset(self, reference: float, estimate: Estimate) -> None:
-        self.command[:] = 0.0
+        cmd = self.command
+        for i in range(self._n):
+            cmd[i] = 0.0
         self._reset(reference, estimate)
 
-    def step(self, reference: float, estimate: Estimate, dt_s: float) -> np.ndarray:
-        self._step(reference, estimate, dt_s, self.command)
+    def step(self, reference: float, estimate: Estimate, dt_s: float) -> list[float]:
         cmd = self.command
-        for i in range(cmd.shape[0]):
-            v = cmd[i]
+        self._step(reference, estimate, dt_s, cmd)
+        i = 0
+        n = self._n
+        while i < n:  # (a while loop: a for loop would make an iterator object per call)
+            v = float(cmd[i])
             if not math.isfinite(v):
                 raise ControllerFault(f"{type(self).__name__}: output {self.outputs[i]} is {v}")
-            if v < self._lo[i]:
-                cmd[i] = self._lo[i]
-            elif v > self._hi[i]:
-                cmd[i] = self._hi[i]
+            lo = self._lo[i]
+            hi = self._hi[i]
+            cmd[i] = lo if v < lo else hi if v > hi else v
+            i += 1
         return cmd
 
     def _reset(self, reference: float, estimate: Estimate) -> None:
         """Hook: restart internal states (integrators, phases) from the estimate."""
 
     @abstractmethod
-    def _step(self, reference: float, estimate: Estimate, dt_s: float, out: np.ndarray) -> None:
+    def _step(self, reference: float, estimate: Estimate, dt_s: float, out: list[float]) -> None:
         """Write the command into ``out`` (in ``outputs`` order)."""

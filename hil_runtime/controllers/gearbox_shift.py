@@ -24,6 +24,7 @@ wherever the piston is.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,7 @@ GEAR_NAMES = {LOW: "Low", NEUTRAL: "Neutral", HIGH: "High"}
 _PUSH_UP = (1.0, 0.0)  # towards +x (High)
 _PUSH_DOWN = (0.0, 1.0)  # towards -x (Low)
 _BOTH = (1.0, 1.0)  # neutral detent / brake
+_P2 = struct.Struct("=2d")
 _CONTACT_BAND_M = 1e-4  # within this of Neutral the MP counts as touching the FP shoulder
 
 
@@ -96,6 +98,8 @@ class GearboxShiftController(Controller):
         self._mode = "hold"  # hold | drive | brake (for tests and telemetry)
         self._stall_s = 0.0
         self._gear = NEUTRAL
+        self._p_arr: object = None
+        self._p_mv: memoryview | None = None
 
     def _reset(self, reference: float, estimate: Estimate) -> None:
         # restart from the measured state: hold only if already at the target, else a move
@@ -110,8 +114,9 @@ class GearboxShiftController(Controller):
 
     @staticmethod
     def _gear_of(reference: float) -> int:
-        g = int(round(reference)) if math.isfinite(reference) else NEUTRAL
-        return g if g in (LOW, NEUTRAL, HIGH) else NEUTRAL
+        # round half to even as round() does, without the bound method round() makes
+        g = int(reference - math.remainder(reference, 1.0)) if math.isfinite(reference) else NEUTRAL
+        return g if g == LOW or g == NEUTRAL or g == HIGH else NEUTRAL
 
     @staticmethod
     def _hold_pattern(gear: int) -> tuple[float, float]:
@@ -124,8 +129,14 @@ class GearboxShiftController(Controller):
         """Present acceleration (m/s^2) implied by the estimated pressures (control model)."""
         p = self.params
         x, v = estimate.position_m, estimate.velocity_m_s
-        f = (float(estimate.pressures_pa[0]) * p.area_ch1_m2 - float(estimate.pressures_pa[1]) * p.area_ch2_m2
-             - self._rod - p.viscous_n_s_m * v)
+        mv = self._pressures_view(estimate)
+        if mv is not None:
+            pp = _P2.unpack_from(mv)  # floats, no numpy element objects
+            p1 = pp[0]
+            p2 = pp[1]
+        else:
+            p1, p2 = float(estimate.pressures_pa[0]), float(estimate.pressures_pa[1])
+        f = p1 * p.area_ch1_m2 - p2 * p.area_ch2_m2 - self._rod - p.viscous_n_s_m * v
         m = p.mass_mp_kg
         ps = estimate.supply_pa  # the measured supply the observer runs at (NaN: not measured)
         f_fp = (ps - P_ATM) * p.area_fp_m2 if ps == ps else self._fp_force  # control chamber at supply
@@ -137,8 +148,19 @@ class GearboxShiftController(Controller):
             f = f - f_fp if f > f_fp else 0.0
         return f / m
 
-    def _apply(self, pattern: tuple[float, float], out: np.ndarray) -> None:
-        out[0], out[1] = pattern
+    def _pressures_view(self, estimate: Estimate) -> memoryview | None:
+        """A memoryview of the estimate's pressure array, made once per array (a numpy buffer
+        export per call would make objects every tick); None if it is not float64 in a row."""
+        arr = estimate.pressures_pa
+        if arr is not self._p_arr:
+            self._p_arr = arr
+            ok = isinstance(arr, np.ndarray) and arr.dtype == np.float64 and arr.flags.c_contiguous
+            self._p_mv = memoryview(arr) if ok else None
+        return self._p_mv
+
+    def _apply(self, pattern: tuple[float, float], out: list[float]) -> None:
+        out[0] = pattern[0]
+        out[1] = pattern[1]
 
     def _step(self, reference: float, estimate: Estimate, dt_s: float, out: np.ndarray) -> None:
         p = self.params
@@ -155,7 +177,8 @@ class GearboxShiftController(Controller):
         tau = p.valve_dead_time_s
         speed_tau = (v + a * tau) * direction  # speed towards the target
         dist_tau = (target - (x + v * tau + 0.5 * a * tau * tau)) * direction
-        stop_dist = max(0.0, speed_tau * speed_tau - v_end * v_end) / (2.0 * p.brake_decel_m_s2)
+        excess = speed_tau * speed_tau - v_end * v_end  # (no max(): it makes an iterator)
+        stop_dist = (excess if excess > 0.0 else 0.0) / (2.0 * p.brake_decel_m_s2)
 
         if gear != self._gear:  # a new request, possibly mid-move: start a new move from here
             self._gear = gear

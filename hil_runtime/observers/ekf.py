@@ -51,7 +51,6 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError
 from ..params import param
 from ..physics import KAPPA_AIR, R_AIR
 from . import gearbox_model as gm
@@ -62,10 +61,18 @@ log = logging.getLogger(__name__)
 
 _KR = KAPPA_AIR * R_AIR
 _INV_R = 1.0 / R_AIR
+_S1 = struct.Struct("d")
 _S2 = struct.Struct("2d")
 _S3 = struct.Struct("3d")
 _S6 = struct.Struct("6d")
 _S36 = struct.Struct("36d")
+# the hot path's struct calls, as plain builtins (a method call on the Struct makes a bound method
+# per call under a profiler), on memoryviews of the numpy buffers (a numpy array's own buffer
+# export allocates its buffer info at every call; a memoryview holds one export)
+_s1_unpack = _S1.unpack_from
+_s2_pack = _S2.pack_into
+_s6_unpack = _S6.unpack_from
+_s6_pack = _S6.pack_into
 _IX = 4  # index of the measured state (x_MP)
 _IV = 5  # index of the velocity (enters H through the sensor delay)
 
@@ -283,45 +290,107 @@ class HoldRelease:
         self._rel_u = [math.nan, math.nan]
         self._rel_age = [math.inf, math.inf]
         self._rel_held = math.nan
-        self._rel_count = 0
-        self.releases = 0  # covariance inflations done
+        # the counters are floats: they run in the 1 kHz loop, and an int above 256 is a new
+        # object at every increment (floats come from CPython's free list)
+        self._rel_count = 0.0
+        self.releases = 0.0  # covariance inflations done (a float count, see above)
+
+    #: a C-contiguous float64 (6, 6) array (the fast EKF's own ``P``) and a byte memoryview of
+    #: it: when the release scales this very array it does so through :mod:`struct` on the view
+    #: (no numpy temporaries), else with numpy (the same products)
+    _rel_buffer: np.ndarray | None = None
+    _rel_view: memoryview | None = None
 
     def _release_check(self, u: Sequence[float], z: float | None, dt_s: float, P: np.ndarray) -> None:
+        # allocation-free in steady state (the fast EKF's 1 kHz step): the two channels and the
+        # three hold points unrolled (a for loop makes an iterator object per tick), floats only
         last = self._rel_u
         age = self._rel_age
-        for i in (0, 1):
-            ui = float(u[i])
-            if ui != last[i]:  # (NaN at start: the first command counts as a change)
-                age[i] = 0.0
-                last[i] = ui
-            else:
-                age[i] += dt_s
+        ui = float(u[0])
+        if ui != last[0]:  # (NaN at start: the first command counts as a change)
+            age[0] = 0.0
+            last[0] = ui
+        else:
+            age[0] += dt_s
+        ui = float(u[1])
+        if ui != last[1]:
+            age[1] = 0.0
+            last[1] = ui
+        else:
+            age[1] += dt_s
         if z is None or not self._rel_std > 0.0:
             return
         zf = float(z)
-        near = self._rel_points[0]
-        for h in self._rel_points[1:]:
-            if abs(zf - h) < abs(zf - near):
-                near = h
+        pts = self._rel_points  # (indexed: tuple unpacking makes an iterator under a profiler)
+        near = pts[0]
+        h = pts[1]
+        if abs(zf - h) < abs(zf - near):
+            near = h
+        h = pts[2]
+        if abs(zf - h) < abs(zf - near):
+            near = h
         if abs(zf - near) < self._rel_delta:
             if near == self._rel_held:
-                self._rel_count += 1
+                self._rel_count += 1.0
             else:
                 self._rel_held = near
-                self._rel_count = 1
+                self._rel_count = 1.0
             return
         if self._rel_count >= self._rel_n:  # released from a hold point
-            for i in (0, 1):
-                if age[i] < self._rel_win:
-                    s0 = math.sqrt(P[i, i]) if P[i, i] > 0.0 else 0.0
-                    if 0.0 < s0 < self._rel_std:
-                        f = self._rel_std / s0
-                        for j in (i, 2 + i):
-                            P[j, :] *= f
-                            P[:, j] *= f
-                        self.releases += 1
+            if age[0] < self._rel_win:
+                self._release_inflate(P, 0)
+            if age[1] < self._rel_win:
+                self._release_inflate(P, 1)
         self._rel_held = math.nan
-        self._rel_count = 0
+        self._rel_count = 0.0
+
+    def _release_inflate(self, P: np.ndarray, i: int) -> None:
+        """Scale chamber ``i``'s pressure and mass rows and columns of ``P`` up to the pressure std floor."""
+        by_struct = P is self._rel_buffer
+        mv = self._rel_view
+        if by_struct:
+            pii = _s1_unpack(mv, 56 * i)[0]  # P[i, i]
+        else:
+            pii = float(P[i, i])
+        s0 = math.sqrt(pii) if pii > 0.0 else 0.0
+        if not 0.0 < s0 < self._rel_std:
+            return
+        f = self._rel_std / s0
+        if not by_struct:
+            for j in (i, 2 + i):
+                P[j, :] *= f
+                P[:, j] *= f
+        else:
+            # the same products as above: element (r, k) multiplied by f once per r in
+            # {i, 2+i} and once per k in {i, 2+i}, row by row through struct
+            j = 2 + i
+            r = 0
+            while r < 6:
+                o = 48 * r
+                row = _s6_unpack(mv, o)
+                a0 = row[0]
+                a1 = row[1]
+                a2 = row[2]
+                a3 = row[3]
+                a4 = row[4]
+                a5 = row[5]
+                row = None  # (back to the tuple free list before the next row's unpack)
+                if r == i or r == j:
+                    a0 *= f
+                    a1 *= f
+                    a2 *= f
+                    a3 *= f
+                    a4 *= f
+                    a5 *= f
+                if i == 0:
+                    a0 *= f
+                    a2 *= f
+                else:
+                    a1 *= f
+                    a3 *= f
+                _s6_pack(mv, o, a0, a1, a2, a3, a4, a5)
+                r += 1
+        self.releases += 1.0
 
 
 def _fill_estimate(est, x: np.ndarray) -> None:
@@ -620,20 +689,91 @@ def select_kernel(mode: str) -> Any:
     ConfigError saying how to install it; ``python``: pure Python. (Not on/off: YAML reads
     those as booleans.)
     """
-    if mode == "python":
-        return ekf_core
+    from .. import jitutil
     from . import _jit
 
+    return jitutil.select(mode, lambda: _jit.build()["ekf_core"], ekf_core, key="observer.params.jit", what="EKF",
+                          noted=_JIT_NOTED, log=log)
+
+
+_BY_ADDRESS: dict[int, tuple[Any, Any]] = {}  # id(core): (core, its by-address build)
+
+
+def address_kernel(core: Any) -> Any:
+    """The numba kernel ``core`` (:func:`select_kernel`'s build of :func:`ekf_core`) behind a
+    numba function of the same arguments except that the six float64 buffers (x, P, cc, A,
+    work, tmp) come as their addresses (ints), viewed inside with ``numba.carray``; None for
+    the pure-Python kernel.
+
+    Why: numba wraps every ndarray argument in a new NRT MemInfo (``PyMem_RawMalloc``) at
+    each call, six allocations per step here; an int and a carray view (no MemInfo)
+    allocate nothing. The caller owns the buffers, keeps them alive and C-contiguous and
+    passes their ``ndarray.ctypes.data`` (:class:`GearboxEKF`). Compiled with numba's
+    cache in the directory that :mod:`._jit` uses for the kernel (named by a hash of the
+    sources it inlines).
+    """
+    if not hasattr(core, "py_func"):  # pure Python: arrays cost nothing to pass
+        return None
+    done = _BY_ADDRESS.get(id(core))
+    if done is not None:
+        return done[1]
+    import types as types_
+
+    import numba
+    from numba import types
+    from numba.extending import intrinsic
+
+    from . import _jit
+
+    @intrinsic
+    def f64_ptr(typingctx, addr):  # an integer address as a float64 pointer
+        sig = types.CPointer(types.float64)(addr)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+        return sig, codegen
+
+    # ekf_core_at's code with its globals set (not a closure: numba's cache key hashes the
+    # closure's pickled contents, which differ per process, so a closure would never load)
+    g = dict(ekf_core_at.__globals__)
+    g.update(ekf_core=core, _f64_ptr=f64_ptr, _carray=numba.carray)
+    fn = types_.FunctionType(ekf_core_at.__code__, g, ekf_core_at.__name__)
+    with _jit.kernel_cache(numba):  # the same cache directory as _jit.build's (it inlines the kernel's code)
+        at = numba.njit(cache=True, nogil=True)(fn)
+    _BY_ADDRESS[id(core)] = (core, at)
+    return at
+
+
+def _no_jit(*args: Any) -> Any:
+    raise RuntimeError("ekf_core_at runs only as compiled by address_kernel()")
+
+
+_f64_ptr = _carray = _no_jit  # (numba's carray and an address-to-pointer intrinsic there)
+
+
+def ekf_core_at(c: tuple, qrate: tuple, flow_rel: float, tau_model: float, bounds: tuple, r_var_s: float,
+                tau_s: float, ax: int, a_p: int, a_cc: int, a_a: int, a_work: int, a_tmp: int,
+                u1: float, u2: float, dt: float, z: float, has_z: bool) -> None:
+    """:func:`ekf_core` with the six buffers given by address: numba only (:func:`address_kernel`)."""
+    ekf_core(c, qrate, flow_rel, tau_model, bounds, r_var_s, tau_s, _carray(_f64_ptr(ax), (6,)),
+             _carray(_f64_ptr(a_p), (6, 6)), _carray(_f64_ptr(a_cc), (3,)), _carray(_f64_ptr(a_a), (6, 6)),
+             _carray(_f64_ptr(a_work), (3, 6, 6)), _carray(_f64_ptr(a_tmp), (6, 6)), u1, u2, dt, z, has_z)
+
+
+def entry_point(dispatcher: Any, args: tuple) -> Any:
+    """The compiled entry of the numba ``dispatcher`` for ``args``' types (compiled or loaded
+    here): ``dispatcher.overloads[types].entry_point``, the builtin that the dispatcher itself
+    calls after resolving the argument types. Calling it directly skips that resolution (and,
+    under a profiler, the frame the dispatcher builds per call); it does **not** check the
+    types, so the caller passes exactly these. The dispatcher itself if numba has no such
+    attribute."""
+    dispatcher(*args)
     try:
-        return _jit.build()["ekf_core"]
-    except ImportError as exc:
-        if mode == "numba":
-            raise ConfigError(f"observer.params.jit: 'numba' needs numba ({exc}); "
-                              "install it with: pip install 'hil-runtime[jit]'") from None
-        if not _JIT_NOTED:
-            _JIT_NOTED.append(str(exc))
-            log.info("numba not installed: the EKF runs its pure-Python kernel (pip install 'hil-runtime[jit]')")
-        return ekf_core
+        return dispatcher.overloads[tuple(dispatcher.typeof_pyval(a) for a in args)].entry_point
+    except (AttributeError, KeyError):  # pragma: no cover - another numba version
+        log.info("numba: no compiled entry point found, the EKF calls the dispatcher")
+        return dispatcher
 
 
 class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
@@ -645,6 +785,13 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
     6x6 products (``F = (I + h J)^n`` and ``F P F'``, on preallocated buffers); the arrays
     cross to floats through :mod:`struct` once per step. The model's constants are taken
     from ``params`` at construction and at every :meth:`reset`.
+
+    With numba, :meth:`step` (with :meth:`set_supply_pa`, the valve model and the release
+    check) allocates nothing in steady state (issue 6, tests/unit/test_alloc_observer.py):
+    the kernel takes the buffers by address (:func:`address_kernel`, called through its
+    compiled entry point), the estimate is filled through :mod:`struct` on memoryviews;
+    only a model rebuild at a new supply pressure allocates. ``x``, ``P``, ``cc`` are
+    updated in place; replacing one of them makes the step pass arrays again.
     """
 
     Params = GearboxObserverParams
@@ -661,6 +808,22 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
         self._tmp = np.empty((6, 6))
         self._k = np.empty(6)  # scalar-update scratch (also what subclasses' extra updates use)
         self._core = select_kernel(params.jit)  # ekf_core or its numba build (compiled and warmed up here)
+        # numba: the kernel by buffer address (no per-call MemInfo, :func:`address_kernel`); the
+        # buffers are bound here, kept alive in _bufs, and step() checks that x, P, cc are still them
+        try:
+            self._core_at = address_kernel(self._core)
+        except Exception as exc:  # noqa: BLE001 - another numba: the kernel with arrays still works
+            log.warning("numba: cannot build the EKF kernel by address (%s: %s); passing arrays "
+                        "(six allocations per step)", type(exc).__name__, exc)
+            self._core_at = None
+        self._bufs = (self.x, self.P, self.cc, self._A, self._work, self._tmp)
+        self._rel_buffer = self.P  # (HoldRelease: a C-contiguous float64 buffer, scaled through struct)
+        self._rel_view = memoryview(self.P).cast("B")
+        self._x_view = memoryview(self.x).cast("B")  # the estimate's source, read through struct
+        self._est_p = self.estimate.pressures_pa
+        self._est_p_view = memoryview(self._est_p).cast("B")
+        (self._ax, self._aP, self._acc, self._aA, self._awork, self._atmp) = (
+            int(b.ctypes.data) for b in self._bufs)
         self.valves = gm.ValveDelay(2, params.valve_delay_on_s, params.valve_delay_off_s, dt_s,
                                      params.valve_ramp_s)
         self.reset(0.0)
@@ -669,11 +832,25 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
 
     def _warm_up(self) -> None:
         """One kernel call with this filter's own argument types, on copies, so that the first
-        real step does not load or compile a numba specialization (tens of ms) in the loop."""
+        real step does not load or compile a numba specialization (tens of ms) in the loop; with
+        numba, the by-address kernel's compiled entry point is taken here (:func:`entry_point`)."""
         x, P, cc = self.x.copy(), self.P.copy(), self.cc.copy()
         for has_z in (True, False):
             self._core(self._c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau,
                        x, P, cc, self._A, self._work, self._tmp, 0.5, 0.5, self.dt_s, float(x[4]), has_z)
+        if self._core_at is not None:
+            x, P, cc = self.x.copy(), self.P.copy(), self.cc.copy()
+            try:
+                disp = address_kernel(self._core)
+                for has_z in (True, False):  # the types step() passes: floats, int addresses, a bool
+                    args = (self._c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau,
+                            int(x.ctypes.data), int(P.ctypes.data), int(cc.ctypes.data), self._aA, self._awork,
+                            self._atmp, 0.5, 0.5, float(self.dt_s), float(x[4]), has_z)
+                    self._core_at = entry_point(disp, args)
+            except Exception as exc:  # noqa: BLE001 - another numba: the kernel with arrays still works
+                log.warning("numba: the EKF kernel by address failed (%s: %s); passing arrays "
+                            "(six allocations per step)", type(exc).__name__, exc)
+                self._core_at = None
 
     def _constants(self) -> None:
         """The model's float constants and the state bounds, from ``params``."""
@@ -715,14 +892,32 @@ class GearboxEKF(HoldRelease, MeasuredSupply, Observer):
             np.add(P, process_noise(self.params, self.x, (gm._sat(u1), gm._sat(u2)), dt, np.array(self._qrate)),
                    out=P)
         has_z = z is not None
-        self._core(c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau, self.x, P,
-                   self.cc, self._A, self._work, self._tmp, u1, u2, dt, float(z) if has_z else 0.0, has_z)
+        zf = float(z) if has_z else 0.0
         x = self.x
-        est = self.estimate
-        est.position_m = float(x[4])
-        est.velocity_m_s = float(x[5])
-        _S2.pack_into(est.pressures_pa, 0, x[0], x[1])
-        est.valid = True
+        bufs = self._bufs
+        if x is bufs[0] and P is bufs[1] and self.cc is bufs[2]:
+            # steady state allocates nothing from here on: the kernel by address (numba), the
+            # estimate through struct (a 6-tuple and floats from CPython's free lists)
+            at = self._core_at
+            if at is not None:
+                at(c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau, self._ax,
+                   self._aP, self._acc, self._aA, self._awork, self._atmp, u1, u2, dt, zf, has_z)
+            else:
+                self._core(c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau, x, P,
+                           self.cc, self._A, self._work, self._tmp, u1, u2, dt, zf, has_z)
+            xs = _s6_unpack(self._x_view)  # (indexed: tuple unpacking makes an iterator under a profiler)
+            est = self.estimate
+            est.position_m = xs[4]
+            est.velocity_m_s = xs[5]
+            if est.pressures_pa is self._est_p:
+                _s2_pack(self._est_p_view, 0, xs[0], xs[1])
+            else:
+                _s2_pack(est.pressures_pa, 0, xs[0], xs[1])
+            est.valid = True
+        else:  # x, P or cc replaced from outside: the arrays as arguments
+            self._core(c, self._qrate, self._flow_rel, self._tau_model, self._bounds, self.R, self._tau, x, P,
+                       self.cc, self._A, self._work, self._tmp, u1, u2, dt, zf, has_z)
+            _fill_estimate(self.estimate, x)
 
 
 class GearboxFilterpyEKF(HoldRelease, MeasuredSupply, Observer):
@@ -795,5 +990,6 @@ class GearboxFilterpyEKF(HoldRelease, MeasuredSupply, Observer):
         _fill_estimate(self.estimate, self.kf.x[:, 0])
 
 
-__all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "MeasuredSupply", "HoldRelease", "ekf_core", "select_kernel", "model_params",
+__all__ = ["GearboxObserverParams", "GearboxEKF", "GearboxFilterpyEKF", "MeasuredSupply", "HoldRelease", "ekf_core",
+           "ekf_core_at", "address_kernel", "entry_point", "select_kernel", "model_params",
            "q_rate_diag", "process_noise", "measurement_variance", "initial_covariance", "scalar_position_update"]

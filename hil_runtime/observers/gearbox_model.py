@@ -1235,6 +1235,9 @@ class ValveDelay:
         self.target = np.zeros(n_channels)  # opening the valves travel towards (after the dead time)
         self.out = np.zeros(n_channels)
         self.out_f = [0.0] * n_channels  # the same as ``out``, as Python floats
+        # written through byte memoryviews: a numpy array's own buffer export allocates per call
+        self._target_view = memoryview(self.target).cast("B")
+        self._out_view = memoryview(self.out).cast("B")
 
     def reset(self, u0: float = 0.0) -> None:
         """Forget the history: the valves have held ``u0`` forever."""
@@ -1259,10 +1262,12 @@ class ValveDelay:
         n = self._n
         ts = self._t
         i = self._head
-        for _ in range(n):
+        k = 0
+        while k < n:  # (while, not for/range: no iterator object per tick; n is a small ring size)
             if ts[i] <= t:
                 return self._u[i]
             i = i - 1 if i else n - 1
+            k += 1
         return self._u[(self._head + 1) % n]
 
     def step(self, u, dt_s: float) -> np.ndarray:
@@ -1273,10 +1278,12 @@ class ValveDelay:
         changed = head < 0
         if not changed:
             last = hist[head]
-            for c in range(nc):
+            c = 0
+            while c < nc:  # (while loops here: a for loop makes an iterator object per tick)
                 if float(u[c]) != last[c]:
                     changed = True
                     break
+                c += 1
             if not changed and self._settled == head:
                 # steady: the newest command is older than both delays (so it is the target) and
                 # every opening has reached it, so the output is the target again (the full path
@@ -1292,18 +1299,23 @@ class ValveDelay:
             self._head = head
             self._t[head] = self._now
             row = hist[head]
-            for c in range(nc):
+            c = 0
+            while c < nc:
                 row[c] = float(u[c])
+                c += 1
         tg = self._tg
         if self.delay_on == 0.0 and self.delay_off == 0.0:
             a = b = hist[head]
-            for c in range(nc):
+            c = 0
+            while c < nc:
                 tg[c] = a[c]
+                c += 1
         else:
             a = self._at(self._now - self.delay_on)
             b = self._at(self._now - self.delay_off)
             lo = self.delay_on >= self.delay_off
-            for c in range(nc):
+            c = 0
+            while c < nc:
                 ga = a[c]
                 gb = b[c]
                 if ga != ga or gb != gb:  # np.minimum / np.maximum propagate NaN
@@ -1312,10 +1324,12 @@ class ValveDelay:
                     tg[c] = ga if ga <= gb else gb
                 else:
                     tg[c] = ga if ga >= gb else gb
+                c += 1
         out = self.out_f
         opening = self._open
         travel = dt_s / self.ramp if self.ramp > 0.0 else math.inf
-        for c in range(nc):
+        c = 0
+        while c < nc:
             o0 = opening[c]
             g = tg[c]
             d = g - o0
@@ -1328,14 +1342,21 @@ class ValveDelay:
                 o1 = o0 + travel if d > 0.0 else o0 - travel
                 out[c] = 0.5 * (o0 + o1)
                 opening[c] = o1
+            c += 1
         self._now += dt_s
-        self._pack(self.target, 0, *tg)
-        self._pack(self.out, 0, *out)
+        if nc == 2:  # (the observers' case; f(*list) builds an argument list per call)
+            self._pack(self._target_view, 0, tg[0], tg[1])
+            self._pack(self._out_view, 0, out[0], out[1])
+        else:
+            self._pack(self._target_view, 0, *tg)
+            self._pack(self._out_view, 0, *out)
         if a is hist[head] and b is hist[head]:
-            for c in range(nc):
+            c = 0
+            while c < nc:
                 g = tg[c]
                 if not (opening[c] == g and out[c] == g):
                     break
+                c += 1
             else:
                 self._settled = head
         return self.out

@@ -253,3 +253,26 @@ def test_loop_on_a_missing_interface_says_so(capsys, tmp_path):
                             "--bus", "nosuchcan7"], capsys)
     assert code == 1 and "--bus nosuchcan7: no such network interface" in err
     assert not (tmp_path / "x.json").exists()
+
+
+def test_tick_timing_takes_the_daemons_own_deadlines_when_the_grid_moves():
+    # a phase-locked grid slides (here +3 us per tick); each tick wakes 10 us after its deadline;
+    # deadline 5 was skipped
+    dt = 1e-3
+    k = np.array([0, 1, 2, 3, 4, 6, 7, 8, 9, 10], dtype=float)
+    t = k * dt + np.arange(10) * 3e-6 + 10e-6
+    r = bench.tick_timing(t, dt, 0.0, 1.0, k, np.full(10, 10.0))
+    assert (r["missed"], r["deadlines"]) == (1, 11)
+    assert r["lateness_us"]["p50"] == pytest.approx(10.0) and r["lateness_us"]["max"] == pytest.approx(10.0)
+    # inferred from a fixed grid instead, the slide would read as lateness growing to 37 us
+    assert bench.tick_timing(t, dt, 0.0, 1.0)["lateness_us"]["max"] == pytest.approx(37.0, abs=0.01)
+
+
+def test_read_tick_columns_falls_back_without_the_scheduler_columns(tmp_path):
+    p = tmp_path / "signals.csv"
+    p.write_text("t_s,state,deadline,late_us\n0.001,READY,1,4.5\n0.002,READY,2,0.0\n")
+    t, k, late = bench.read_tick_columns(p)
+    assert list(t) == [0.001, 0.002] and list(k) == [1.0, 2.0] and list(late) == [4.5, 0.0]
+    p.write_text("t_s,state\n0.001,READY\n")
+    t, k, late = bench.read_tick_columns(p)
+    assert list(t) == [0.001] and k is None and late is None

@@ -61,7 +61,7 @@ def test_overrides_are_applied_before_checking(capsys):
 def test_bad_key_exits_2_naming_file_key_and_valid_keys(capsys):
     code, out, err = check([CONFIG, "--set", "loop.rate_hzz=3"], capsys)
     assert code == 2 and out == ""
-    assert error_lines(err) == [f"{CONFIG}: loop.rate_hzz: unknown key; valid keys: rate_hz, spin_us"]
+    assert error_lines(err) == [f"{CONFIG}: loop.rate_hzz: unknown key; valid keys: phase_lock_us, rate_hz, spin_us"]
     assert err.splitlines()[-1] == f"check: {CONFIG}: 1 problem"
 
 

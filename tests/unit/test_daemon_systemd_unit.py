@@ -59,7 +59,9 @@ def test_the_unit_has_the_settings_the_bench_needs(unit):
     assert _one(unit, s, "LimitMEMLOCK") == "infinity"
     assert _one(unit, s, "NoNewPrivileges") == "yes"
     assert _one(unit, s, "ProtectSystem") == "strict"
-    assert _one(unit, s, "RestrictAddressFamilies").split() == ["AF_CAN", "AF_UNIX", "AF_NETLINK"]
+    assert _one(unit, s, "RestrictAddressFamilies").split() == ["AF_CAN", "AF_PACKET", "AF_UNIX", "AF_NETLINK"]
+    # the raw link's AF_PACKET ring needs CAP_NET_RAW, and nothing else is granted
+    assert _one(unit, s, "CapabilityBoundingSet") == _one(unit, s, "AmbientCapabilities") == "CAP_NET_RAW"
     assert _one(unit, s, "IPAddressDeny") == "any"
     keys = {k for k, _ in unit[s]}
     # these would break the daemon: no SCHED_FIFO, no can0

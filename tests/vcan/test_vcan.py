@@ -248,7 +248,7 @@ def test_rejections_counted_by_reason_and_safe_after_silence(out_dir, procs):
 
 @pytest.mark.parametrize("can_filters", [True, False], ids=["filters_on", "filters_off"])
 def test_kernel_receive_filters(out_dir, procs, can_filters):
-    """With kernel filters the flood never reaches Python (unknown stays 0); without, it is counted."""
+    """With filters the flood is never counted (unknown stays 0); without, it is (extended ids too)."""
     from hil_runtime.codec import TxFrame, load_dbc
 
     tm = Timer(out_dir)
@@ -279,9 +279,13 @@ def test_kernel_receive_filters(out_dir, procs, can_filters):
     # the flood did go over the bus (candump, an unfiltered socket, saw all of it)
     flood_ids = {fid for fid, _, _ in FLOOD}
     assert sum(1 for f in decode_log(dump.path) if f["id"] in flood_ids) == n
-    # and the daemon's socket is filtered in the kernel (/proc/net/can receive lists)
-    print("daemon's kernel receive-list entries:", new)
-    if new:
+    # and the daemon's socket is filtered in the kernel (/proc/net/can receive lists): with the
+    # python-can link; the raw link (bus.io auto on socketcan) receives on a packet ring and filters
+    # by id before the codec, and its CAN_RAW send socket receives nothing: no receive-list entry
+    print("daemon's kernel receive-list entries:", new, "io:", report["io"])
+    if report["io"] == "raw":
+        assert new == [], new
+    else:
         consumed = {0x0B0, 0x100, 0x400, 0x401}  # ActuatorPosition, GearRequest, SimTruth*
         if can_filters:
             assert list(socket_filters(new).values()) == [consumed], new
