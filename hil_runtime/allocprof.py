@@ -77,6 +77,8 @@ class ReplayLink:
         self.timestamp = 0.0
         self.frames = 0.0
         self.sent = 0.0
+        self.skipped = 0.0  # (RawCanLink's counts: nothing is skipped or filtered in a replay)
+        self.unknown = 0.0
 
     @property
     def exhausted(self) -> bool:
@@ -107,6 +109,9 @@ class ReplayLink:
 
     def send_message(self, msg: Any, timeout: float | None = None) -> None:
         self.sent += 1.0
+
+    def drops(self) -> int:
+        return 0
 
     def message(self) -> Any:  # pragma: no cover - replays carry no error frames
         raise AssertionError("no error frames in a replay")

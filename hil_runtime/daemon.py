@@ -46,7 +46,7 @@ from .errors import ConfigError
 from .framelog import REC_TX, FrameLog
 from .realtime import apply_realtime
 from .recorder import Recorder, build_report
-from .rt import BusLink, ReloadFlag, StopFlag, accepted_ids, open_raw, own_echo_ids, uses_raw_io
+from .rt import BusLink, ReloadFlag, StopFlag, accepted_ids, daemon_opener, own_echo_ids, uses_raw_io
 from .scheduler import RateKeeper
 from .sdnotify import Notifier, WatchdogGate
 from .sil import gear_names
@@ -62,11 +62,6 @@ _NAN = math.nan
 
 def _state_name(i: int) -> str:
     return State(i).name
-
-
-def _raw_opener(config: Any, consumed: Sequence[str]) -> Any:
-    f = config.frames
-    return open_raw(config, consumed, (f.command.message, f.status.message, f.estimate.message))
 
 
 def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = None,
@@ -132,6 +127,11 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
                 flog.close()
                 notifier.close()
     config, rig = loop.config, loop.rig
+    bus_summary = link.summary()
+    foreign = (bus_summary.get("raw_link") or {}).get("foreign_frames_with_our_ids", 0)
+    if foreign:
+        log.warning("%d frames with this daemon's ids were sent by another node (a second daemon on %s?); the raw "
+                    "link skipped them as its own", foreign, link.where)
     arrays = rec.arrays()
     names = gear_names(config)
     report = build_report(
@@ -140,7 +140,7 @@ def run_daemon(config: Any, out_dir: str | Path, *, duration_s: float | None = N
         observer_type=config.observer.type,
         target_of=rig.controller.target_position, name_of=lambda v: names.get(int(v), str(v)),
         extra={"mode": "realtime", "io": "raw" if loop.raw else "python-can", "realtime": realtime,
-               "tx_errors": link.tx_errors, "bus": link.summary(),
+               "tx_errors": link.tx_errors, "bus": bus_summary,
                **life.report(), "logging_degraded": flog.was_degraded,
                "frame_log": str(flog.path), "logging": flog.stats(), "recorded_window_s": rec.window_s()},
     )
@@ -179,13 +179,11 @@ class _Loop:
         max_ticks = int(min(duration_s or 600.0, 600.0) * config.loop.rate_hz) + 16
         self.rec = Recorder(capacity_ticks=max_ticks, max_ticks=max_ticks)
         self.core.truth_sink = self.rec.truth_sink
-        if opener is None and uses_raw_io(config):  # bus.io: the raw SocketCAN link, or python-can's Bus
-            opener = _raw_opener
-        self.link = link = BusLink(config, rig.consumed, opener=opener, clock=clock)
+        # bus.io: the raw SocketCAN link, or python-can's Bus (chosen at every open: a reload may change it)
+        self.link = link = BusLink(config, rig.consumed, opener=opener or daemon_opener, clock=clock)
         link.open()  # BusError: a start failure
-        self.raw = hasattr(link.bus, "next_frame")
-        if self.raw:
-            rig.bind_raw_frames()
+        self.raw = False
+        self._bus_opened()
         try:
             self.flog = FrameLog(out, config.logging.frame_format, flush_interval_s=config.logging.flush_interval_s,
                                  threaded=threaded_log,
@@ -201,6 +199,15 @@ class _Loop:
         self.frames: list = []
         self.msgs: list = []
         self.start_clock()
+
+    def _bus_opened(self) -> None:
+        """After an open or re-open: which kind of link it is (a raw link has ``next_frame``)."""
+        bus = self.link.bus
+        if bus is None:
+            return
+        self.raw = hasattr(bus, "next_frame")
+        if self.raw:
+            self.rig.bind_raw_frames()
 
     def start_clock(self) -> None:
         """A fresh tick grid from now (after the start-up work)."""
@@ -229,6 +236,7 @@ class _Loop:
         if self.duration_s is not None and t >= self.duration_s:
             return False
         if not link.up and link.maintain(woke):  # re-open a lost bus when its backoff is due
+            self._bus_opened()
             if core.state in (State.SAFE, State.FAULT):
                 log.warning("bus back; the daemon stays %s until inputs are fresh and it is re-enabled "
                             "(Enable 0, then 1)", core.state.name)
@@ -303,10 +311,11 @@ class _Loop:
         if reopen:
             if not link.reconfigure(config, rig.consumed):
                 core.bus_fault(link.reason or "cannot re-open")
+            self._bus_opened()
         else:
             link.config = config
-        if self.raw:
-            rig.bind_raw_frames()
+            if self.raw:
+                rig.bind_raw_frames()
         self.lock = _PhaseLock(config, link)
         if (config.loop.rate_hz, config.loop.spin_us) != (old.config.loop.rate_hz, old.config.loop.spin_us):
             life.deadlines_before += self.rk.index
@@ -370,6 +379,7 @@ class _Rig:
         from .rawcan import RawCanLink
 
         core = self.core
+        self._raw_frames.clear()
         for slot in (core.slot_cmd, core.slot_status, core.slot_est):
             frame = RawCanLink.make_frame(slot.frame_id, slot.length)
             core.set_tx_buffer(slot, frame, 8)
@@ -379,9 +389,13 @@ class _Rig:
         """What the open bus link depends on: the bus section (the retry and failure settings
         included: the link is rebuilt with them) and the ids its filters pass."""
         b = self.config.bus
-        ids = sorted(self.config.db.get_message_by_name(n).frame_id for n in self.consumed)
+        db = self.config.db
+        f = self.config.frames
+        ids = sorted(db.get_message_by_name(n).frame_id for n in self.consumed)
+        sent = sorted(db.get_message_by_name(n).frame_id for n in (f.command.message, f.status.message,
+                                                                     f.estimate.message))
         return (b.interface, b.channel, b.bitrate, b.receive_own_messages, b.can_filters, tuple(ids),
-                b.retry_initial_s, b.retry_max_s, b.fail_ticks)
+                b.retry_initial_s, b.retry_max_s, b.fail_ticks, uses_raw_io(self.config), tuple(sent))
 
 
 def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:

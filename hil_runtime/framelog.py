@@ -695,7 +695,8 @@ class FrameLog:
 
     def _drop(self, n: int = 1, behind: str | None = None) -> None:
         """``n`` items lost because the writer fell ``behind`` (default: the queue's limit)."""
-        self.dropped += n
+        with self._lock:  # (the loop thread drops queue items, the writer thread ring records)
+            self.dropped += n
         if not self._overflow:
             behind = behind or f"{self._max_queue} items"
             with self._lock:
@@ -710,9 +711,10 @@ class FrameLog:
         ring = self.ring
         if ring is None:
             return
-        if ring.dropped != self._ring_dropped_seen:  # the loop found the ring full
-            new = int(ring.dropped - self._ring_dropped_seen)
-            self._ring_dropped_seen = ring.dropped
+        dropped = ring.dropped  # (read once: the loop thread may add to it meanwhile)
+        if dropped != self._ring_dropped_seen:  # the loop found the ring full
+            new = int(dropped - self._ring_dropped_seen)
+            self._ring_dropped_seen = dropped
             self._drop(new, f"{ring.slots} records")
         if not ring.take(self._write_record):
             return

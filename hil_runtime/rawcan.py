@@ -45,13 +45,15 @@ and ``struct can_frame`` (linux/can.h): ``__u32 can_id`` (host order, flags in b
 Memory ordering: the kernel writes the frame, then (after ``smp_wmb``) the status; we read the
 status, then the frame, and zero the status only after reading. Python has no fences; on x86-64
 (total store order) loads are not reordered with loads nor stores with earlier loads, which is
-what this relies on. Bench PCs are x86-64; the module refuses big-endian hosts outright.
+what this relies on. Bench PCs are x86-64; the module refuses other hosts (ARM may reorder
+them): ``bus.io: auto`` then takes python-can.
 """
 
 from __future__ import annotations
 
 import errno
 import mmap
+import platform
 import select
 import socket
 import struct
@@ -99,6 +101,13 @@ CAN_FRAME_IN_SLOT = (TPACKET2_HDRLEN + 16 + TPACKET_ALIGNMENT - 1) & ~(TPACKET_A
 #: tp_mac fits its low byte and every offset into a slot is a cached small int.
 FRAME_SIZE_B = 128
 MAX_RING_FRAMES = 1 << 20
+#: frames :meth:`RawCanLink.next_frame` skips (own ids, unwanted ids) in one call at most
+_SKIP_BUDGET = 512.0
+
+
+def x86_host() -> bool:
+    """An x86 host (little-endian, and loads/stores ordered as the ring reader needs)."""
+    return sys.byteorder == "little" and platform.machine().lower() in ("x86_64", "amd64", "i386", "i686", "x86")
 
 _CAN_FRAME = struct.Struct("=IB3x8s")  # struct can_frame, host byte order
 
@@ -132,8 +141,10 @@ class RawCanLink:
     def __init__(self, channel: str, *, ring_frames: int = 1024, skip_ids: frozenset[int] = frozenset(),
                  accept_ids: frozenset[int] | None = None) -> None:
         self._init_state(channel, ring_frames, skip_ids, accept_ids)
-        if sys.byteorder != "little":
-            raise BusError("rawcan: the ring reader assumes a little-endian host (struct can_frame is in host order)")
+        if not x86_host():
+            raise BusError(f"rawcan: the ring reader relies on x86's memory order (Python has no fences) and a "
+                           f"little-endian struct can_frame; this host is {platform.machine() or '?'}: use bus.io: "
+                           f"python-can")
         check_interface(channel)
         self._tx = open_tx_socket(channel)
         try:
@@ -207,6 +218,7 @@ class RawCanLink:
         status = self._status
         nxt = self._nxt
         i = self._i
+        budget = _SKIP_BUDGET  # frames skipped in one call at most: a flood of unwanted ids cannot hold the tick
         while True:
             # literal offsets (TP_STATUS, TP_SNAPLEN, SLL_PKTTYPE, TP_MAC, TP_SEC, TP_NSEC):
             # a constant costs nothing, a global lookup does, and this runs per frame
@@ -223,6 +235,10 @@ class RawCanLink:
                     self.skipped += 1.0
                 status[i][0] = 0
                 i = nxt[i]
+                budget -= 1.0
+                if budget <= 0.0:
+                    self._i = i
+                    return None
                 continue
             o = v[12]  # tp_mac < FRAME_SIZE_B < 256: its low byte is all of it
             b3 = v[o + 3]  # can_id's top byte (little-endian host): EFF 0x80, RTR 0x40, ERR 0x20
@@ -235,12 +251,20 @@ class RawCanLink:
                     self.skipped += 1.0
                     status[i][0] = 0
                     i = nxt[i]
+                    budget -= 1.0
+                    if budget <= 0.0:
+                        self._i = i
+                        return None
                     continue
                 acc = self._accept
                 if acc is not None and cid not in acc:
                     self.unknown += 1.0
                     status[i][0] = 0
                     i = nxt[i]
+                    budget -= 1.0
+                    if budget <= 0.0:
+                        self._i = i
+                        return None
                     continue
             dlc = v[o + 4]
             self.dlc = dlc if dlc <= 8 else 8  # noqa: FURB136 - a compare is cheaper than a call

@@ -55,9 +55,39 @@ def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
 
 
 def uses_raw_io(config: Any) -> bool:
-    """Whether the daemon's loop uses :class:`~hil_runtime.rawcan.RawCanLink` (``bus.io``)."""
+    """Whether the daemon's loop uses :class:`~hil_runtime.rawcan.RawCanLink` (``bus.io``): ``raw``,
+    or ``auto`` on socketcan on an x86 host (the ring reader relies on x86's memory order)."""
+    from .rawcan import x86_host
+
     io = config.bus.io
-    return io == "raw" or (io == "auto" and config.bus.interface == "socketcan")
+    return io == "raw" or (io == "auto" and config.bus.interface == "socketcan" and x86_host())
+
+
+_RAW_REFUSED: list[str] = []  # bus.io auto fell back to python-can (logged once per process)
+
+
+def daemon_opener(config: Any, consumed: Iterable[str]) -> Any:
+    """The daemon's bus for ``config`` (each open, so a reload may change it): the raw link
+    (:func:`open_raw`) when :func:`uses_raw_io`, else python-can's (:func:`open_bus`).
+
+    Under ``bus.io: auto`` a raw link the OS refuses (EPERM/EACCES: an AF_PACKET socket needs
+    CAP_NET_RAW) falls back to python-can with one warning; ``bus.io: raw`` fails instead.
+    """
+    if not uses_raw_io(config):
+        return open_bus(config, consumed)
+    f = config.frames
+    try:
+        return open_raw(config, consumed, (f.command.message, f.status.message, f.estimate.message))
+    except BusError as exc:
+        cause = exc.__cause__
+        denied = isinstance(cause, OSError) and cause.errno in (errno.EPERM, errno.EACCES)
+        if config.bus.io != "auto" or not denied:
+            raise
+        if not _RAW_REFUSED:
+            _RAW_REFUSED.append(str(exc))
+            log.warning("%s; bus.io auto: using python-can's socketcan bus instead (a Message per frame; grant "
+                        "CAP_NET_RAW, as the systemd unit does, for the raw link)", exc)
+        return open_bus(config, consumed)
 
 
 def open_raw(config: Any, consumed: Iterable[str], sent: Iterable[str] = ()) -> Any:
@@ -247,6 +277,13 @@ class Backoff:
         self._next = self.initial_s
 
 
+def _add_counts(a: dict[str, int] | None, b: dict[str, int]) -> dict[str, int]:
+    out = dict(a or {})
+    for k, v in b.items():
+        out[k] = out.get(k, 0) + v
+    return out
+
+
 def interface_problem(interface: str, channel: str, sys_net: Path = Path("/sys/class/net")) -> str | None:
     """Why a SocketCAN channel cannot carry frames now (missing, down); None if it looks usable.
 
@@ -331,6 +368,8 @@ class BusLink:
 
     def close(self) -> None:
         bus, self.bus = self.bus, None
+        if bus is not None and hasattr(bus, "next_frame"):
+            self._keep_raw_stats(bus)
         if bus is not None:
             try:
                 bus.shutdown()
@@ -506,6 +545,7 @@ class BusLink:
         except OSError as exc:
             self._send_failed(exc)
             return False
+        self._raw_sent += 1.0
         return True
 
     def end_tick(self) -> None:
@@ -520,8 +560,32 @@ class BusLink:
         if self._bad_ticks >= self.fail_ticks:
             self._lose(f"{err} ({self._bad_ticks} ticks in a row)")
 
+    raw_stats: dict[str, int] | None = None  # counts of the raw links closed so far (re-opens)
+    _raw_sent = 0.0  # frames sent on raw links (a float: no object per send)
+
+    @staticmethod
+    def _raw_counts(bus: Any) -> dict[str, int]:
+        try:
+            drops = int(bus.drops())  # the kernel's ring drops (a getsockopt: off the hot path)
+        except OSError:
+            drops = 0
+        return {"frames": int(bus.frames), "skipped_own_ids": int(bus.skipped), "filtered": int(bus.unknown),
+                "ring_drops": drops}
+
+    def _keep_raw_stats(self, bus: Any) -> None:
+        self.raw_stats = _add_counts(self.raw_stats, self._raw_counts(bus))
+
     def summary(self) -> dict[str, Any]:
-        return {"interface": self.config.bus.interface, "channel": self.config.bus.channel, "up": self.up,
-                "faults": self.faults, "reopens": self.reopens, "tx_errors": self.tx_errors,
-                "rx_errors": self.rx_errors, "error_frames": self.error_frames,
-                "error_frame_kinds": dict(self.error_frame_kinds), "down_reason": self.reason}
+        out = {"interface": self.config.bus.interface, "channel": self.config.bus.channel, "up": self.up,
+               "faults": self.faults, "reopens": self.reopens, "tx_errors": self.tx_errors,
+               "rx_errors": self.rx_errors, "error_frames": self.error_frames,
+               "error_frame_kinds": dict(self.error_frame_kinds), "down_reason": self.reason}
+        raw_open = self.bus is not None and hasattr(self.bus, "next_frame")
+        if self.raw_stats is not None or raw_open:
+            stats = _add_counts(self.raw_stats, self._raw_counts(self.bus) if raw_open else {})
+            stats["sent"] = int(self._raw_sent)
+            # each frame we send comes back once (the CAN core's loopback) and is skipped by id;
+            # more skipped than sent: another node sends with our ids (a second daemon?)
+            stats["foreign_frames_with_our_ids"] = max(0, stats.get("skipped_own_ids", 0) - stats["sent"])
+            out["raw_link"] = stats
+        return out

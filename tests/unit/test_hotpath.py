@@ -244,3 +244,89 @@ def test_a_full_log_ring_degrades_the_log_once_and_recovers(tmp_path, caplog):
     flog.close()
     back = read_frames(tmp_path)  # the three before the drops and the one after, nothing else
     assert [round(m.timestamp - back[0].timestamp, 6) for m in back] == [0.0, 1.0, 2.0, 8.0]
+
+
+def test_status_and_estimate_frames_go_out_on_their_ticks(config):
+    # tick k sends the status when k % status_every == 0, the estimate when k % est_every == 0 once the
+    # observer runs (the countdowns of tx_into keep the old tick % n schedule)
+    batches = record_batches(config, 120)
+    core = _core(config)
+    ids = {s.frame_id: name for s, name in ((core.slot_status, "status"), (core.slot_est, "est"))}
+    seen = {"status": [], "est": []}
+    started = None
+    for k, batch in enumerate(batches):
+        core.rx(k * 1e-3, [(int.from_bytes(f[0:4], "little"), bytes(f[8:8 + f[4]]), False) for f in batch])
+        core.observe()
+        core.control()
+        if started is None and core.observer_started:
+            started = k
+        for s in core.tx_into()[1:]:
+            seen[ids[s.frame_id]].append(k)
+    assert core.status_every == 10 and core.est_every == 10
+    assert seen["status"] == list(range(0, 120, 10))
+    assert seen["est"] == [k for k in range(0, 120, 10) if k >= started]
+
+
+def test_the_daemon_opener_falls_back_to_python_can_only_under_auto(monkeypatch, caplog):
+    from hil_runtime import rt
+    from hil_runtime.errors import BusError
+
+    def refused(config, consumed, sent=()):
+        raise BusError("cannot open bus socketcan:can0 (io: raw): no permission") from PermissionError(1, "EPERM")
+
+    monkeypatch.setattr(rt, "open_raw", refused)
+    monkeypatch.setattr(rt, "open_bus", lambda config, consumed: "python-can bus")
+    monkeypatch.setattr(rt, "uses_raw_io", lambda config: True)
+    monkeypatch.setattr(rt, "_RAW_REFUSED", [])
+    auto = load_config(CONFIG)
+    assert auto.bus.io == "auto"
+    with caplog.at_level("WARNING", logger="hil_runtime.rt"):
+        assert rt.daemon_opener(auto, ["ActuatorPosition"]) == "python-can bus"
+        assert rt.daemon_opener(auto, ["ActuatorPosition"]) == "python-can bus"
+    assert sum("using python-can's socketcan bus instead" in r.getMessage() for r in caplog.records) == 1
+    with pytest.raises(BusError, match="no permission"):
+        rt.daemon_opener(load_config(CONFIG, ["bus.io=raw"]), ["ActuatorPosition"])
+
+
+def test_a_reload_that_changes_the_link_kind_or_our_ids_reopens_the_bus(config):
+    # a reload re-opens the bus when bus_settings() differ: the link kind (bus.io) and the ids we
+    # send (the raw link skips them) are part of them
+    from hil_runtime.daemon import _Rig
+    from hil_runtime.rawcan import x86_host
+
+    if not x86_host():
+        pytest.skip("bus.io auto takes the raw link on x86 hosts only")
+    raw = _Rig(config).bus_settings()
+    pycan = _Rig(load_config(CONFIG, ["bus.io=python-can"])).bus_settings()
+    assert raw != pycan and raw[:-2] == pycan[:-2] and (raw[-2], pycan[-2]) == (True, False)
+    db, f = config.db, config.frames
+    assert raw[-1] == tuple(sorted(db.get_message_by_name(n).frame_id
+                                   for n in (f.command.message, f.status.message, f.estimate.message)))
+
+
+def test_the_raw_link_counts_reach_the_bus_summary():
+    from hil_runtime.rt import BusLink
+
+    class Link:
+        frames, skipped, unknown = 10.0, 7.0, 3.0
+        next_frame = None
+
+        def drops(self):
+            return 2
+
+        def send(self, frame):
+            pass
+
+        def shutdown(self):
+            pass
+
+    cfg = load_config(CONFIG, ["bus.interface=virtual"])
+    link = BusLink(cfg, [], opener=lambda c, n: Link())
+    link.open()
+    for _ in range(5):
+        assert link.send_raw(bytearray(16))
+    s = link.summary()["raw_link"]
+    assert s == {"frames": 10, "skipped_own_ids": 7, "filtered": 3, "ring_drops": 2, "sent": 5,
+                 "foreign_frames_with_our_ids": 2}
+    link.close()  # the counts outlive the link (the report is built after the bus is closed)
+    assert link.summary()["raw_link"]["frames"] == 10

@@ -465,3 +465,30 @@ def test_real_packet_ring_on_loopback_matches_the_layout(tmp_path):
     assert out["stats1"] == [40, 8]  # tp_packets counts the drops too
     assert [h["payload"] for h in out["second"][:3]] == [2000, 2001, 2002]  # the head wrapped to slot 0
     assert out["second"][3]["status"] == 0
+
+
+def test_a_flood_of_skipped_ids_ends_the_drain_after_the_skip_budget():
+    # 600 frames nobody wants, then one wanted: one call skips at most 512 and returns None
+    # (the tick goes on); the next call skips the rest and returns the wanted frame
+    k = FakeKernel(1024)
+    link = RawCanLink._over_buffer(k.buf, 1024, skip_ids=frozenset({0x200}), accept_ids=frozenset({0x0B0}))
+    for n in range(600):
+        k.put(0x200 if n % 2 else 0x555, b"x")
+    k.put(0x0B0, b"pos")
+    assert link.next_frame() is None
+    assert link.skipped + link.unknown == rawcan._SKIP_BUDGET
+    v = link.next_frame()
+    assert v is not None and int(link.can_id) == 0x0B0 and _data(link, v) == b"pos"
+    link.release()
+    assert (link.skipped, link.unknown, link.frames) == (300.0, 300.0, 1.0)
+    assert link.next_frame() is None
+
+
+def test_only_an_x86_host_gets_the_raw_link(monkeypatch):
+    monkeypatch.setattr(rawcan.platform, "machine", lambda: "aarch64")
+    assert not rawcan.x86_host()
+    with pytest.raises(rawcan.BusError, match="relies on x86's memory order .* this host is aarch64: use bus.io: "
+                                              "python-can"):
+        RawCanLink("vcan0")
+    monkeypatch.setattr(rawcan.platform, "machine", lambda: "x86_64")
+    assert rawcan.x86_host() == (sys.byteorder == "little")

@@ -246,8 +246,9 @@ def test_rejections_counted_by_reason_and_safe_after_silence(out_dir, procs):
 # --------------------------------------------------------------------------- 3. kernel filters
 
 
-@pytest.mark.parametrize("can_filters", [True, False], ids=["filters_on", "filters_off"])
-def test_kernel_receive_filters(out_dir, procs, can_filters):
+@pytest.mark.parametrize(("can_filters", "io"), [(True, "auto"), (False, "auto"), (True, "python-can")],
+                         ids=["filters_on", "filters_off", "python_can_filters_on"])
+def test_kernel_receive_filters(out_dir, procs, can_filters, io):
     """With filters the flood is never counted (unknown stays 0); without, it is (extended ids too)."""
     from hil_runtime.codec import TxFrame, load_dbc
 
@@ -258,7 +259,7 @@ def test_kernel_receive_filters(out_dir, procs, can_filters):
     try:
         dump = Candump(procs, out_dir)
         before = rx_registrations()
-        hil = daemon(procs, out_dir, bus__can_filters=str(can_filters).lower())
+        hil = daemon(procs, out_dir, bus__can_filters=str(can_filters).lower(), bus__io=io)
         hil.wait_log(DAEMON_READY)
         mon.wait_status(lambda s: True, "any status", timeout=START_TIMEOUT_S, procs=procs)
         tm.mark("daemon running")
@@ -283,6 +284,7 @@ def test_kernel_receive_filters(out_dir, procs, can_filters):
     # python-can link; the raw link (bus.io auto on socketcan) receives on a packet ring and filters
     # by id before the codec, and its CAN_RAW send socket receives nothing: no receive-list entry
     print("daemon's kernel receive-list entries:", new, "io:", report["io"])
+    assert report["io"] == ("python-can" if io == "python-can" else "raw")
     if report["io"] == "raw":
         assert new == [], new
     else:
