@@ -71,7 +71,8 @@ def daemon_opener(config: Any, consumed: Iterable[str]) -> Any:
     (:func:`open_raw`) when :func:`uses_raw_io`, else python-can's (:func:`open_bus`).
 
     Under ``bus.io: auto`` a raw link the OS refuses (EPERM/EACCES: an AF_PACKET socket needs
-    CAP_NET_RAW) falls back to python-can with one warning; ``bus.io: raw`` fails instead.
+    CAP_NET_RAW; EAFNOSUPPORT: a sandbox without AF_PACKET) falls back to python-can with one
+    warning; ``bus.io: raw`` fails instead.
     """
     if not uses_raw_io(config):
         return open_bus(config, consumed)
@@ -80,7 +81,8 @@ def daemon_opener(config: Any, consumed: Iterable[str]) -> Any:
         return open_raw(config, consumed, (f.command.message, f.status.message, f.estimate.message))
     except BusError as exc:
         cause = exc.__cause__
-        denied = isinstance(cause, OSError) and cause.errno in (errno.EPERM, errno.EACCES)
+        # no CAP_NET_RAW (EPERM, EACCES), or a sandbox without AF_PACKET (EAFNOSUPPORT)
+        denied = isinstance(cause, OSError) and cause.errno in (errno.EPERM, errno.EACCES, errno.EAFNOSUPPORT)
         if config.bus.io != "auto" or not denied:
             raise
         if not _RAW_REFUSED:

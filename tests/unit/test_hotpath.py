@@ -267,12 +267,13 @@ def test_status_and_estimate_frames_go_out_on_their_ticks(config):
     assert seen["est"] == [k for k in range(0, 120, 10) if k >= started]
 
 
-def test_the_daemon_opener_falls_back_to_python_can_only_under_auto(monkeypatch, caplog):
+@pytest.mark.parametrize("code", [1, 13, 97])  # EPERM, EACCES (no CAP_NET_RAW), EAFNOSUPPORT (sandboxed)
+def test_the_daemon_opener_falls_back_to_python_can_only_under_auto(monkeypatch, caplog, code):
     from hil_runtime import rt
     from hil_runtime.errors import BusError
 
     def refused(config, consumed, sent=()):
-        raise BusError("cannot open bus socketcan:can0 (io: raw): no permission") from PermissionError(1, "EPERM")
+        raise BusError("cannot open bus socketcan:can0 (io: raw): no permission") from OSError(code, "refused")
 
     monkeypatch.setattr(rt, "open_raw", refused)
     monkeypatch.setattr(rt, "open_bus", lambda config, consumed: "python-can bus")
@@ -286,6 +287,13 @@ def test_the_daemon_opener_falls_back_to_python_can_only_under_auto(monkeypatch,
     assert sum("using python-can's socketcan bus instead" in r.getMessage() for r in caplog.records) == 1
     with pytest.raises(BusError, match="no permission"):
         rt.daemon_opener(load_config(CONFIG, ["bus.io=raw"]), ["ActuatorPosition"])
+
+    def gone(config, consumed, sent=()):  # another failure (no such interface) is not a fall-back
+        raise BusError("cannot open bus socketcan:can0 (io: raw): no interface can0") from OSError(19, "ENODEV")
+
+    monkeypatch.setattr(rt, "open_raw", gone)
+    with pytest.raises(BusError, match="no interface can0"):
+        rt.daemon_opener(auto, ["ActuatorPosition"])
 
 
 def test_a_reload_that_changes_the_link_kind_or_our_ids_reopens_the_bus(config):
