@@ -502,15 +502,23 @@ class RecordRing:
         self.dropped = 0.0  # records dropped on a full ring (a float: no object per count)
         self.full = False  # set by a drop, cleared by the consumer once half the ring is free
 
+    def _free_after(self, h: int) -> int:
+        """The slot after ``h`` if ``h`` may be written now; -1 if the ring is full (the record is
+        dropped and counted)."""
+        n = self._next[h]
+        if n == self.tail:
+            self.dropped += 1.0
+            self.full = True
+            return -1
+        return n
+
     def put_frame(self, kind: int, flags: int, timestamp: float, can_id: float, dlc: int,
                   src: Any, data_offset: int) -> bool:
         """One frame whose 8 data bytes are ``src[data_offset:data_offset + 8]`` (a can_frame's
         data field: always 8 bytes, ``dlc`` says how many count). False if the ring is full."""
         h = self.head
-        n = self._next[h]
-        if n == self.tail:
-            self.dropped += 1.0
-            self.full = True
+        n = self._free_after(h)
+        if n < 0:
             return False
         d = data_offset
         _FRAME_REC.pack_into(self.views[h], 0, kind, flags, dlc, timestamp, can_id, src[d], src[d + 1],
@@ -523,10 +531,8 @@ class RecordRing:
                     late_s: float = _NAN) -> bool:
         """One signal row (:data:`SIGNAL_VALUES`; NaN: none). False if the ring is full."""
         h = self.head
-        n = self._next[h]
-        if n == self.tail:
-            self.dropped += 1.0
-            self.full = True
+        n = self._free_after(h)
+        if n < 0:
             return False
         _SIGNAL_REC.pack_into(self.views[h], 0, REC_SIGNALS, t_s, state, z_m, x_m, v_m_s, p1_pa, p2_pa, cmd0,
                               cmd1, setpoint, deadline, late_s)

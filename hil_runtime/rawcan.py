@@ -226,61 +226,50 @@ class RawCanLink:
             if not v[0] & 1:  # tp_status & TP_STATUS_USER: still the kernel's
                 self._i = i
                 return None
-            if v[8] != 16 or v[42] == 4:
-                # tp_snaplen is not one can_frame (cannot happen on an ETH_P_CAN binding), or
-                # sll_pkttype PACKET_OUTGOING (a kernel without PACKET_IGNORE_OUTGOING)
-                if v[8] != 16:
+            if v[8] != 16:  # tp_snaplen is not one can_frame (cannot happen on an ETH_P_CAN binding)
+                self.unknown += 1.0
+            elif v[42] == 4:  # sll_pkttype PACKET_OUTGOING (a kernel without PACKET_IGNORE_OUTGOING)
+                self.skipped += 1.0
+            else:
+                o = v[12]  # tp_mac < FRAME_SIZE_B < 256: its low byte is all of it
+                b3 = v[o + 3]  # can_id's top byte (little-endian host): EFF 0x80, RTR 0x40, ERR 0x20
+                if b3 & 0xA0:  # EFF or ERR: 29 bits
+                    cid = (b3 & 0x1F) * 16777216.0 + v[o + 2] * 65536.0 + v[o + 1] * 256.0 + v[o]
+                else:
+                    cid = (v[o + 1] & 0x07) * 256.0 + v[o]
+                acc = self._accept
+                keep = False
+                if b3 & 0x20:  # error frames are always returned
+                    keep = True
+                elif cid in self._skip:  # float key, int set: hash(176.0) == hash(176)
+                    self.skipped += 1.0
+                elif acc is not None and cid not in acc:
                     self.unknown += 1.0
                 else:
-                    self.skipped += 1.0
-                status[i][0] = 0
-                i = nxt[i]
-                budget -= 1.0
-                if budget <= 0.0:
+                    keep = True
+                if keep:
+                    dlc = v[o + 4]
+                    self.dlc = dlc if dlc <= 8 else 8  # noqa: FURB136 - a compare is cheaper than a call
+                    self.can_id = cid
+                    self.is_extended = b3 >= 0x80
+                    self.is_remote = (b3 & 0x40) != 0
+                    self.is_error = (b3 & 0x20) != 0
+                    self.data_offset = o + 8
+                    # tp_sec (16..19) + tp_nsec (20..23), combined as floats: a u32 int is a new object
+                    self.timestamp = (v[16] + v[17] * 256.0 + v[18] * 65536.0 + v[19] * 16777216.0
+                                      + (v[20] + v[21] * 256.0 + v[22] * 65536.0 + v[23] * 16777216.0) * 1e-9)
+                    self.frames += 1.0
                     self._i = i
-                    return None
-                continue
-            o = v[12]  # tp_mac < FRAME_SIZE_B < 256: its low byte is all of it
-            b3 = v[o + 3]  # can_id's top byte (little-endian host): EFF 0x80, RTR 0x40, ERR 0x20
-            if b3 & 0xA0:  # EFF or ERR: 29 bits
-                cid = (b3 & 0x1F) * 16777216.0 + v[o + 2] * 65536.0 + v[o + 1] * 256.0 + v[o]
-            else:
-                cid = (v[o + 1] & 0x07) * 256.0 + v[o]
-            if not b3 & 0x20:  # error frames are always returned
-                if cid in self._skip:  # float key, int set: hash(176.0) == hash(176)
-                    self.skipped += 1.0
-                    status[i][0] = 0
-                    i = nxt[i]
-                    budget -= 1.0
-                    if budget <= 0.0:
-                        self._i = i
-                        return None
-                    continue
-                acc = self._accept
-                if acc is not None and cid not in acc:
-                    self.unknown += 1.0
-                    status[i][0] = 0
-                    i = nxt[i]
-                    budget -= 1.0
-                    if budget <= 0.0:
-                        self._i = i
-                        return None
-                    continue
-            dlc = v[o + 4]
-            self.dlc = dlc if dlc <= 8 else 8  # noqa: FURB136 - a compare is cheaper than a call
-            self.can_id = cid
-            self.is_extended = b3 >= 0x80
-            self.is_remote = (b3 & 0x40) != 0
-            self.is_error = (b3 & 0x20) != 0
-            self.data_offset = o + 8
-            # tp_sec (16..19) + tp_nsec (20..23), combined as floats: a u32 int is a new object
-            self.timestamp = (v[16] + v[17] * 256.0 + v[18] * 65536.0 + v[19] * 16777216.0
-                              + (v[20] + v[21] * 256.0 + v[22] * 65536.0 + v[23] * 16777216.0) * 1e-9)
-            self.frames += 1.0
-            self._i = i
-            self._view = v
-            self._held = True
-            return v
+                    self._view = v
+                    self._held = True
+                    return v
+            # not returned: hand the slot back, look at the next one (at most _SKIP_BUDGET per call)
+            status[i][0] = 0
+            i = nxt[i]
+            budget -= 1.0
+            if budget <= 0.0:
+                self._i = i
+                return None
 
     def release(self) -> None:
         """Hand the current slot back to the kernel and move on (no-op without a current frame).
