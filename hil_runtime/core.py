@@ -557,8 +557,9 @@ class RuntimeCore:
         if rx is None:  # an id this node does not consume
             return
         rate = self.reject_rates.get(rx.name)
-        if rate is not None:
-            rate.reject(t_rx if t_rx < self.t_s else self.t_s)
+        if rate is not None:  # at its arrival, as the frame rate (a drain preempted after the wake-up: later)
+            t_s = self.t_s
+            rate.reject(t_rx if t_rx < t_s + self.stall_limit_s else t_s)
 
     def _accept(self, rxf: Any, t_rx: float) -> None:
         self._rx_ok_n += 1.0
@@ -568,9 +569,12 @@ class RuntimeCore:
             if self.truth_sink is not None:
                 self.truth_sink(t_s, name, rxf.values)
             return
+        t_arr = t_rx  # the arrival time itself: what the frame-rate check counts
         if t_rx > t_s:
             # received after the tick's wake-up, while it drained the bus (a preempted tick drains late: up
-            # to the stall limit is plausible); beyond that the timestamp is on another clock: never trusted
+            # to the stall limit is plausible); beyond that the timestamp is on another clock: never trusted.
+            # Its age counts from the tick (never negative); its rate from its arrival: the frames that came in
+            # while a preempted drain stood still are one sender's, not a burst at the tick's time
             if t_rx > t_s + self.stall_limit_s:
                 self._future_n += 1.0
                 return
@@ -582,7 +586,7 @@ class RuntimeCore:
                 return
             rate = self._pos_seen
             if rate is not None:
-                rate.seen(t_rx)
+                rate.seen(t_arr)
             if values.get("SensorStatus", 0.0) != 0.0:
                 self.sensor_fault = True  # ECU says the reading is not usable
                 return
@@ -608,7 +612,7 @@ class RuntimeCore:
                 return
             rate = self._sp_seen
             if rate is not None:
-                rate.seen(t_rx)
+                rate.seen(t_arr)
             self.setpoint = values[self.sp_signal]
             self.refgen.sample(self.setpoint, values[self.sp_vel_signal] if self.sp_vel_signal is not None else 0.0,
                                values[self.sp_acc_signal] if self.sp_acc_signal is not None else 0.0, t_rx)

@@ -395,6 +395,38 @@ def test_frame_rate_trips_on_more_frames_than_one_sender_sends():
     assert r.reason().startswith("position stream inconsistent: 77 valid frames in ")
 
 
+def test_frames_that_arrive_while_a_preempted_tick_drains_count_at_their_arrival():
+    """A tick preempted in the middle of its drain takes the frames that arrived meanwhile, each after
+    the tick's wake-up. Their age counts from the tick (never negative), but the frame-rate check must
+    see them at their arrival: counted at the tick's time, 40 frames of one sender at 1 ms looked like
+    a burst, and with the 50 preceding ones in the window tripped a false "a second sender" SAFE (it
+    did in the multi-process systemd test, stall limit 200 periods)."""
+    c = load_config(CONFIG, ["safety.stall_limit_periods=200", "frames.position.timeout_periods=200"])
+    core = make_core(c)
+    tk = Ticker(core, Bench(c))
+    tk.run(act_ticks(c))
+    assert core.state is State.ACTIVE
+    t = tk.k * DT
+    frames = []
+    for j in range(40):  # arrived 0..39 ms after the tick's wake-up, drained by that tick
+        fid, data, ext = tk.bench.position(0.0)
+        frames.append((fid, data, ext, t + j * DT))
+    core.step(t, frames)
+    tk.k += 40
+    tk.run(20)
+    assert core.state is State.ACTIVE, core.state_changes[-1]
+    assert core.z is not None and core.future_frames == 0
+    # a real second sender (two frames a period) still trips it
+    for _ in range(60):
+        tt = tk.k * DT
+        f1 = tk.bench.position(0.0)
+        f2 = tk.bench.position(0.0)
+        core.step(tt, [(*f1, tt - 0.0005), (*f2, tt)])
+        tk.k += 1
+    assert core.state is State.SAFE
+    assert core.state_changes[-1].reason.startswith("position stream inconsistent: 77 valid frames in ")
+
+
 def test_the_tick_clock_going_back_is_a_stall(cfg):
     core = make_core(cfg)
     tk = Ticker(core, Bench(cfg))
