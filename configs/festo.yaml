@@ -81,6 +81,9 @@ model:
                                   #   valve's null leakage is ~0.1-1 % of rated flow; plant 1.2e-10: -17 %, measured
                                   #   on a rig from the centred valve's chamber rise); 0: a leak-free valve
   valve_b: 0.35                   # 1; critical pressure ratio (plant 0.3; no datasheet value for either)
+  valve_overlap: 0.015            # 1 of full travel (+-75 mV): the MPYE's small positive lap, a class value (plant
+                                  #   0.02); identify it on the rig (the command band in which a centred slide stays
+                                  #   put). The observers model it, the fl_* controllers command through its inverse
   valve_tau_s: 2.0e-3             # s; first-order lag standing in for the spool's 2nd-order loop (~100 Hz, damping 0.7:
                                   #   2 zeta / omega_n = 2.2 ms)
   u_null_v: 5.0                   # V; seed 003: 5 V centres the spool
@@ -93,24 +96,29 @@ model:
 observer: ekf_pressure
 observers:
   ekf:                            # position only: x, v, p_A, p_B, spool, friction force (the product's point: no sensor)
-    params: &festo_ekf            # the tuning all three share (every key and its reasoning: docs/festo-observers.md)
-      sigma_pdot: 5.0e+5          # Pa/s; ~1 % of the ~4e7 Pa/s a fully open edge fills a mid-stroke chamber at
-      sigma_flow_rel: 0.8         # 1; valve-flow error relative to the modelled flow (conductance, b, leak unknown)
-      valve_overlap: 0.015        # 1 of full travel (+-75 mV): the MPYE's small positive lap, a class value;
-                                  #   identify it on the rig (the command band in which a centred slide stays put)
-      friction_std_n: 30.0        # N; the seal friction's RMS, about its Coulomb level (tens of N on a rodless cylinder)
-      friction_tau_s: 0.3         # s; holds a Coulomb level between reversals, too short to hold the pressure drift
-      pos_noise_std: 5.0e-6       # m; the potentiometer's ~1 step of noise with margin (quantum 1.25 um, seed 003)
-      pos_quant_m: 1.25e-6        # m; seed 003's position resolution
-  ekf_pressure:                   # the same filter, also updated with the two chamber pressure sensors
-    params:
+    params: &festo_ekf_position
+      <<: &festo_ekf              # the tuning all three share (every key and its reasoning: docs/festo-observers.md)
+        sigma_pdot: 5.0e+5        # Pa/s; ~1 % of the ~4e7 Pa/s a fully open edge fills a mid-stroke chamber at
+        sigma_flow_rel: 0.8       # 1; valve-flow error relative to the modelled flow (conductance, b, leak unknown)
+        friction_std_n: 30.0      # N; the seal friction's RMS, about its Coulomb level (tens of N on a rodless cylinder)
+        friction_tau_s: 0.3       # s; holds a Coulomb level between reversals, too short to hold the pressure drift
+        pos_noise_std: 5.0e-6     # m; the potentiometer's ~1 step of noise with margin (quantum 1.25 um, seed 003)
+        pos_quant_m: 1.25e-6      # m; seed 003's position resolution
+      friction_reversal_n: 150.0  # N; (default 70) from position alone the friction state is the sensorless controller's
+      friction_band_m_s: 0.02     #   force estimate (compensation_input: observer): at a reversal the friction goes from
+                                  #   +f_c through the breakaway to -f_c, ~2 f_s ~ 100 N on a sealing-band cylinder
+                                  #   (tens of N each), spread here over |v| < 20 mm/s; the fastest profile (0.69 m/s^2)
+                                  #   passes that band in ~60 ms. Table 1 sensorless 0.24-0.26 mm RMS against 0.37-0.48
+                                  #   with 70 N / 5 mm/s, pressures 13 kPa RMSE either way (docs/festo-study.md)
+  ekf_pressure:                   # the same filter, also updated with the two chamber pressure sensors (the measured
+    params:                       #   pressures make the friction state well observed: the default reversal noise)
       <<: *festo_ekf
       jit: auto                   # numba kernel when installed (~1.5 us a step), else pure Python (~70-85 us)
       pressure_range_pa: 1.0e+6   # Pa gauge; seed 003: SDE-10, 0-10 bar
       pressure_bits: 12           # bit; seed 003's 12-bit DAQ card (244 Pa a code)
       pressure_noise_pa: 1.0e+3   # Pa; 0.1 % FS white noise (the seed gives none); linearity (1 % FS) is a bias, not R
   ekf_filterpy:                   # the reference implementation of ekf (filterpy): the fast one must match it
-    params: *festo_ekf            # (numpy + filterpy, ~1 ms a step: a reference, not for the 1 kHz loop)
+    params: *festo_ekf_position   # (numpy + filterpy, ~1 ms a step: a reference, not for the 1 kHz loop)
 
 # Controllers (hil_runtime/rigs/festo/controllers.py, docs/festo-controllers.md): --set controller=NAME.
 controller: fl_pid_nn

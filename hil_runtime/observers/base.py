@@ -44,9 +44,12 @@ class Estimate:
 
     ``acceleration_m_s2`` is NaN for an observer that does not estimate it (controllers that
     need it, e.g. state feedback on position, velocity and acceleration, say so in ``check``).
+    ``disturbance_n`` is the force (N, opposing +x) the observer estimates the control model
+    misses, e.g. the festo EKF's friction state; NaN for an observer without one.
     """
 
-    __slots__ = ("position_m", "velocity_m_s", "acceleration_m_s2", "pressures_pa", "supply_pa", "valid")
+    __slots__ = ("position_m", "velocity_m_s", "acceleration_m_s2", "pressures_pa", "supply_pa", "disturbance_n",
+                 "valid")
 
     def __init__(self, n_chambers: int = 2) -> None:
         self.position_m = 0.0
@@ -54,6 +57,7 @@ class Estimate:
         self.acceleration_m_s2 = float("nan")
         self.pressures_pa = np.zeros(n_chambers)
         self.supply_pa = float("nan")  # measured supply pressure the estimate is based on (NaN: none)
+        self.disturbance_n = float("nan")  # force the model misses, opposing +x (NaN: not estimated)
         self.valid = False
 
 

@@ -337,7 +337,65 @@ def test_inner_loop_picks_psi1_by_the_sign_and_the_step_applies_it():
     c.measurements.values.update(PressureA=pa, PressureB=pb)
     u = c.step(ref_at(x + 0.002, 0.01), e, DT)[0]
     s = c.inner_opening(c.dp_ref, c.dp_ref_rate_pa_s, x, v, pa, pb)
-    assert u == pytest.approx(fm.command(m, s), abs=1e-12)
+    s = max(-1.0, min(1.0, s))
+    assert c.opening == s  # the edges' opening eq. 17 asks for ...
+    # ... commanded through the inverse of the model's lap (valve_overlap)
+    assert u == pytest.approx(fm.command(m, fm.spool_for_opening(m, s, c.params.lap_inverse_band)), abs=1e-12)
+    assert m.valve_overlap > 0.0 and abs(u - m.u_null_v) > abs(fm.command(m, s) - m.u_null_v)
+
+
+def test_lap_inverse_false_commands_the_edge_opening_itself():
+    c = make(fc.FestoFLPID, lap_inverse=False)
+    x, v, pa, pb = 0.12, 0.05, 5.0e5, 2.0e5
+    e = est_at(x, v, 3e5, 3e5)
+    c.reset(ref_at(x), e)
+    c.measurements.values.update(PressureA=pa, PressureB=pb)
+    u = c.step(ref_at(x + 0.002, 0.01), e, DT)[0]
+    assert u == pytest.approx(fm.command(c.model, c.opening), abs=1e-12)
+
+
+def test_spool_for_opening_inverts_the_lap_and_is_continuous_through_the_centre():
+    from hil_runtime.rigs.festo.observers import FestoEKFParams, lapped_opening
+
+    m = MODEL
+    lap, band = m.valve_overlap, 0.01
+    ekf = FestoEKFParams(valve_overlap=lap)
+    for s_e in (0.01, 0.05, 0.3, 1.0, -0.02, -0.7):  # beyond the band: the exact inverse of the lapped opening
+        s = fm.spool_for_opening(m, s_e, band)
+        assert lapped_opening(ekf, s)[0] == pytest.approx(s_e, abs=1e-12)
+    assert fm.spool_for_opening(m, 0.0, band) == 0.0
+    # within the band linear through 0, meeting the inverse at its edge (no jump of 2 lap at a sign change)
+    edge = lap + (1.0 - lap) * band
+    assert fm.spool_for_opening(m, 0.5 * band, band) == pytest.approx(0.5 * edge)
+    assert fm.spool_for_opening(m, -0.5 * band, band) == pytest.approx(-0.5 * edge)
+    assert fm.spool_for_opening(m, band * (1 - 1e-9), band) == pytest.approx(edge, rel=1e-6)
+    # band 0: the exact inverse up to the centre; no lap: the opening itself
+    assert fm.spool_for_opening(m, 1e-6, 0.0) == pytest.approx(lap + (1.0 - lap) * 1e-6)
+    no_lap = dataclasses.replace(m, valve_overlap=0.0)
+    assert fm.spool_for_opening(no_lap, 0.004, band) == 0.004 and fm.spool_for_opening(no_lap, -0.3, band) == -0.3
+
+
+def test_observer_compensation_is_the_estimates_disturbance_force():
+    """compensation_input: observer (the sensorless NN type's default) adds the observer's force
+    estimate (Estimate.disturbance_n); an estimate without one (NaN) falls back to the hybrid net."""
+    c = make(fc.FestoFLPIDNNSensorless, learn=False, compensation_gain=0.8)
+    assert c.params.compensation_input == "observer"
+    e = est_at(0.1, 0.02)
+    c.reset(ref_at(0.1, 0.02), e)
+    e.disturbance_n = 37.0
+    assert c._compensation(ref_at(0.1, 0.02), e, DT) == pytest.approx(0.8 * 37.0)
+    e.disturbance_n = math.nan
+    hybrid = make(fc.FestoFLPIDNNSensorless, learn=False, compensation_gain=0.8, compensation_input="hybrid")
+    hybrid.reset(ref_at(0.1, 0.02), e)
+    assert c._compensation(ref_at(0.1, 0.02), e, DT) == pytest.approx(hybrid._compensation(ref_at(0.1, 0.02), e, DT))
+    # the festo EKF publishes its friction state there
+    from hil_runtime.rigs.festo.observers import FestoEKF, FestoEKFParams
+
+    obs = FestoEKF(FestoEKFParams(), DT)
+    obs.reset(0.1)
+    for _ in range(50):
+        obs.step([6.0], 0.1, DT)
+    assert obs.estimate.disturbance_n == obs.friction_n and obs.friction_n != 0.0
 
 
 # ----------------------------------------------------------------------------- closed loops on the truth plant

@@ -33,10 +33,19 @@ def test_the_seed_tables_are_the_seeds():
 
 def test_one_cell_end_to_end_writes_the_tables(tmp_path):
     cfg = load_config(REPO / "configs" / "festo.yaml")
-    res = study.run_study(cfg, [], workers=1, progress=False, only=[(30.0, 0.2)])
+    res = study.run_study(cfg, [], workers=2, progress=False, only=[(30.0, 0.2)], repeats=2)
     (row,) = res["table1"]
     assert ROW_KEYS <= set(row)
     assert res["table2"] == []
+    # each value is the mean of the repeats, which ran on consecutive plant seeds from ecu.seed
+    assert res["meta"]["seeds"] == [cfg.ecu.seed, cfg.ecu.seed + 1] and row["repeats"] == 2
+    for v in study.VARIANTS:
+        runs = sorted((r for r in res["runs"] if r["variant"] == v), key=lambda r: r["seed"])
+        assert [r["seed"] for r in runs] == res["meta"]["seeds"]
+        assert row[f"rms_error_mm_{v}_runs"] == [r["rms_error_mm"] for r in runs]
+        assert row[f"rms_error_mm_{v}"] == pytest.approx(sum(r["rms_error_mm"] for r in runs) / 2, abs=1e-4)
+    # the plant noise differs between the seeds, so do the runs
+    assert len(set(row["rms_error_mm_compensated_runs"])) == 2
     # the compensated controller is at least better than the uncompensated one, and the seed's value is beside
     assert row["rms_error_mm_compensated"] < row["rms_error_mm_uncompensated"]
     assert row["seed_rms_error_mm_compensated"] == 2.1
@@ -48,3 +57,24 @@ def test_one_cell_end_to_end_writes_the_tables(tmp_path):
                                                                       "sensorless_within_1.5x"}
     assert "| 30 |" in (tmp_path / "table1.md").read_text()
     assert tmp_path / "runs.json" in paths
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["--repeats", "0"], "error: --repeats: 0 must be >= 1"),
+    (["--workers", "0"], "error: --workers: 0 must be >= 1"),
+    (["--repeats", "two"], "--repeats: invalid int value: 'two'"),
+])
+def test_study_cli_rejects_bad_counts(tmp_path, capsys, argv, msg):
+    from hil_runtime.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["study", "festo", str(REPO / "configs" / "festo.yaml"), "--out", str(tmp_path), *argv])
+    assert exc.value.code == 2
+    assert msg in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_run_study_rejects_zero_repeats():
+    cfg = load_config(REPO / "configs" / "festo.yaml")
+    with pytest.raises(ValueError, match="repeats: 0 must be >= 1"):
+        study.run_study(cfg, [], workers=1, progress=False, only=[(30.0, 0.2)], repeats=0)

@@ -46,6 +46,16 @@ def test_a_model_value_in_a_plugins_params_is_refused():
                    "observers and controllers share it)"]
 
 
+def test_the_valve_lap_is_a_model_value_shared_by_the_observers_and_the_fl_controllers():
+    # the lap was an observer param; the fl_* controllers now invert it too, so it is declared once
+    got = problems(FESTO, ["observers.ekf.params.valve_overlap=0.02"])
+    assert got == ["observers.ekf.params.valve_overlap: a control-model value: set it once in model: (the rig's "
+                   "observers and controllers share it)"]
+    cfg = load_config(FESTO, ["model.valve_overlap=0.02"])
+    assert cfg.observers["ekf"].params.valve_overlap == 0.02 and cfg.controllers["fl_pid"].params.valve_overlap == 0.02
+    assert problems(FESTO, ["model.valve_overlap=0.7"]) == ["model.valve_overlap: 0.7 out of range, must be <= 0.5"]
+
+
 def test_the_model_is_shared_by_the_observer_and_the_controller():
     cfg = load_config(FESTO, ["model.mass_kg=3.1"])
     assert cfg.model.mass_kg == cfg.observer.params.mass_kg == cfg.controller.params.mass_kg == 3.1

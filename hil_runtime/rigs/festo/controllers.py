@@ -37,9 +37,11 @@ from ...observers.base import Estimate
 from ...params import param
 from ...physics import R_AIR
 from . import nn
-from .model import FestoModel, acceleration, command, dp_affine, opening, pressure_rates, valve_flows
+from .model import (FestoModel, acceleration, command, dp_affine, opening, pressure_rates, spool_for_opening,
+                    valve_flows)
 
 _NAN = math.nan
+COMPENSATION_INPUTS = ("hybrid", "reference", "estimate", "observer")  # what an NN type compensates with
 _PSI1_MIN = 1.0e3  # Pa/s per unit opening: below it the valve cannot move dP (that chamber is at supply or exhaust)
 
 
@@ -308,6 +310,13 @@ class FlPidParams(FestoModel):
                                    doc="back-calculation time constant of the outer integrator's anti-windup")
     sensorless: bool = param(False, doc="dP from the estimate's pressures (the EKF) instead of the sensors: the "
                                         "*_sensorless controller types (measures is a class property)")
+    lap_inverse: bool = param(True, doc="command the spool through the inverse of the model's valve_overlap (the "
+                                        "opening eq. 17 asks for is the edges' opening beyond the lap); false: as if "
+                                        "the spool had no lap (the outer integrator then takes up the dead band)")
+    lap_inverse_band: float = param(0.01, min=0.0, max=0.2,
+                                    doc="edge opening (fraction of full travel) below which the inverse is linear "
+                                        "through the centre instead of jumping by 2 valve_overlap at each sign change "
+                                        "(0.01 = 50 mV: about the inner loop's noise-driven opening at rest)")
 
     def __post_init__(self) -> None:
         super().__post_init__()  # the model's cross-checks
@@ -355,6 +364,8 @@ class FestoFLPID(Controller):
         self._rate_on = bool(p.dp_ref_rate)
         self._rate_tau = tau
         self._tt = p.tracking_time_s
+        self._lap_on = bool(p.lap_inverse) and p.valve_overlap > 0.0
+        self._lap_band = p.lap_inverse_band
         self._pv = _Pressures()
         self._pa = self._pb = 0.0  # the chamber pressures this tick (sensors or estimate)
         self._psi = [0.0, 0.0, 0.0]  # psi1_pos, psi1_neg, psi2 of eqs. 15-16 this tick
@@ -445,6 +456,8 @@ class FestoFLPID(Controller):
         s = self.inner_opening(dp_sat, rate, x, v, pa, pb)
         s = -1.0 if s < -1.0 else 1.0 if s > 1.0 else s
         self.opening = s
+        if self._lap_on:
+            s = spool_for_opening(self.model, s, self._lap_band)
         out[0] = command(self.model, s)
 
 
@@ -470,12 +483,15 @@ class FlPidNNParams(FlPidParams):
                                            doc="the net's acceleration input is a / this (random init only)")
     force_scale_n: float = param(50.0, unit="N", min=0.0, min_exclusive=True,
                                  doc="the net's output times this is the friction force (random init only)")
-    compensation_input: str = param("hybrid", choices=("hybrid", "reference", "estimate"),
-                                    doc="what the compensating net is evaluated at: the estimate's velocity and "
-                                        "acceleration (seed 003's measured ones), the reference's (feed-forward), or "
-                                        "hybrid: blended from the reference's at v_est = 0 to the estimate's at |v_est| "
-                                        ">= compensation_switch_m_s (a stuck slide gets the breakaway force in the "
-                                        "direction it is asked to move); training always uses the estimate's")
+    compensation_input: str = param("hybrid", choices=COMPENSATION_INPUTS,
+                                    doc="what the compensation is: the net evaluated at the estimate's velocity and "
+                                        "acceleration (estimate: seed 003's measured ones), at the reference's "
+                                        "(reference: feed-forward), or hybrid: blended from the reference's at v_est = "
+                                        "0 to the estimate's at |v_est| >= compensation_switch_m_s (a stuck slide gets "
+                                        "the breakaway force in the direction it is asked to move); observer: the "
+                                        "observer's disturbance force (Estimate.disturbance_n, the festo EKF's friction "
+                                        "state; the net still learns, hybrid while the observer has none). Training "
+                                        "always uses the estimate's")
     compensation_switch_m_s: float = param(0.03, unit="m/s", min=0.0,
                                            doc="hybrid: the |v_est| from which the net is evaluated at the estimate alone. "
                                                "30 mm/s, ten times the festo EKF's velocity noise while the slide sticks at "
@@ -527,6 +543,14 @@ class FlPidNNSensorlessParams(FlPidNNParams):
 
     _SENSORLESS: ClassVar[bool] = True
     sensorless: bool = param(True, doc="always true for this controller type (dP from the estimate's pressures)")
+    compensation_input: str = param("observer", choices=COMPENSATION_INPUTS,
+                                    doc="as fl_pid_nn's; observer here: from position alone the EKF's pressures and its "
+                                        "friction state are not separately observable (only A dP - f is), so the "
+                                        "inner loop's dP is off by a drifting bias that the EKF's friction state "
+                                        "carries and a net of (v, a) cannot: compensating that state tracks Table 1 "
+                                        "at 0.24-0.26 mm RMS (3 seeds, with the rig config's raised EKF reversal noise) "
+                                        "against 0.44-0.75 mm with the net (hybrid), with a smooth valve "
+                                        "(docs/festo-study.md)")
     compensation_switch_m_s: float = param(0.003, unit="m/s", min=0.0,
                                            doc="hybrid: the |v_est| from which the net is evaluated at the estimate alone. "
                                                "3 mm/s here, not fl_pid_nn's 30: on the position-only EKF the wider blend "
@@ -563,7 +587,7 @@ class FestoFLPIDNN(FestoFLPID):
                                     p.lr_min, p.lr_max)
         self.trainer = nn.OnlineTrainer(w.w, self.rate, p.slots_per_tick, p.max_step, p.memory_alpha)
         self._learn = bool(p.learn)
-        self._mode = {"estimate": 0, "reference": 1, "hybrid": 2}[p.compensation_input]
+        self._mode = {"estimate": 0, "reference": 1, "hybrid": 2, "observer": 3}[p.compensation_input]
         self._inv_vsw = 1.0 / p.compensation_switch_m_s if p.compensation_switch_m_s > 0.0 else 1e300
         self._gain = p.compensation_gain
         self._vmin = p.learn_min_speed_m_s
@@ -647,6 +671,11 @@ class FestoFLPIDNN(FestoFLPID):
                 self.samples += 1.0
         mode = self._mode
         tr = self.trainer
+        if mode == 3:
+            d = estimate.disturbance_n
+            if d == d:
+                return self._gain * d
+            mode = 2
         if mode == 0:
             y = tr.predict(v * self._inv_vs, a * self._inv_as)
         elif mode == 1:

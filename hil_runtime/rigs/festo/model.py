@@ -6,9 +6,12 @@ with its own parameter values (docs/architecture.md, "two models per rig"):
 * two chambers, polytropic (``n`` between isothermal 1 and adiabatic 1.4: no wall heat
   transfer, no temperature state): ``dp/dt = n (R T_s q - p dV/dt) / V`` (seed 003 eq. 8 with
   ``gamma -> n``);
-* the MPYE as one proportional spool with a first-order lag and a centre leak (no overlap):
-  the normalised opening ``s = (u - 5 V) / 5 V`` in [-1, 1], ``s > 0`` opens supply -> A and
-  B -> exhaust, ``s < 0`` the reverse; each of the four edges an ISO 6358 restriction (seed 003
+* the MPYE as one proportional spool with a first-order lag and a centre leak: the normalised
+  opening ``s = (u - 5 V) / 5 V`` in [-1, 1], ``s > 0`` opens supply -> A and B -> exhaust,
+  ``s < 0`` the reverse; the spool's lap ``valve_overlap`` ``o``: the edges see
+  ``s_e = sign(s) max(0, |s| - o) / (1 - o)`` (the observers model it; the controllers command
+  the spool through its inverse, :func:`spool_for_opening`); each of the four edges (at ``s_e``)
+  an ISO 6358 restriction (seed 003
   eqs. 1-4, 12-13) of conductance ``c_leak + (C - c_leak) max(0, +-s)``: a closed edge leaks
   ``valve_leak_conductance``, so a centred valve fills both chambers towards its null pressure
   (as the real MPYE does), and the flows stay affine in ``s`` on each side of 0;
@@ -63,6 +66,15 @@ class FestoModel:
             "chambers' rise from atmosphere); centred, the model's chambers fill towards its null pressure, 5.37 "
             "bar abs (where supply -> chamber and chamber -> exhaust pass the same flow; it does not depend on the "
             "conductances). 0: a leak-free valve")
+    valve_overlap: float = param(
+        0.015, min=0.0, max=0.5,
+        doc="the spool's lap as a fraction of full travel: within +- this of the centre no edge opens beyond its "
+            "leak, beyond it the opening rises linearly to full (the edges see sign(s) max(0, |s| - lap) / (1 - lap)). "
+            "A production MPYE spool is nominally zero-lapped with a small positive lap; 0.015 (+-75 mV) is a class "
+            "value to be identified on the rig (the command band in which a centred slide does not move; the truth "
+            "plant's is 0.02). The slow tracking of seed 003 runs the valve within a few % of the centre, where a "
+            "lap-free model overestimates the flow 2-3x and the position-only pressures drift, and where a command "
+            "that ignores the lap opens nothing (docs/festo-observers.md, docs/festo-controllers.md)")
     valve_b: float = param(0.35, min=0.0, max=0.99, doc="critical pressure ratio of the valve edges")
     valve_tau_s: float = param(2.0e-3, unit="s", min=0.0, max=0.1,
                                doc="first-order lag of the spool opening behind the command (0: none)")
@@ -111,6 +123,24 @@ def command(m: FestoModel, s: float) -> float:
     """The command voltage for opening ``s`` (inverse of :func:`opening`, clamped)."""
     s = -1.0 if s < -1.0 else 1.0 if s > 1.0 else s
     return m.u_null_v + m.u_span_v * s
+
+
+def spool_for_opening(m: FestoModel, s_e: float, band: float) -> float:
+    """The spool opening that gives the edges the opening ``s_e`` (the inverse of the lap
+    ``valve_overlap`` ``o``: ``sign(s_e) (o + (1 - o) |s_e|)``), made continuous through the centre:
+    within ``|s_e| < band`` the spool moves linearly from 0 to the band's value (a jump of ``2 o``
+    at every sign change of ``s_e`` would chatter the spool with the pressure noise). ``band = 0``:
+    the exact inverse (``0`` at ``s_e = 0``); ``o = 0``: ``s_e`` itself."""
+    lap = m.valve_overlap
+    a = s_e if s_e >= 0.0 else -s_e
+    if lap <= 0.0 or a == 0.0:
+        s = a
+    elif a >= band:
+        s = lap + (1.0 - lap) * a
+    else:
+        s = a * (lap + (1.0 - lap) * band) / band
+    s = 1.0 if s > 1.0 else s
+    return s if s_e >= 0.0 else -s
 
 
 def _edge(p_up: float, p_down: float, c: float, b: float, t_up: float) -> float:
@@ -231,4 +261,4 @@ def dp_affine(m: FestoModel, x_m: float, v_m_s: float, pa: float, pb: float,
 
 
 __all__ = ["FestoModel", "acceleration", "command", "dp_affine", "edge_conductances", "opening", "pressure_rates",
-           "valve_flows", "volumes"]
+           "spool_for_opening", "valve_flows", "volumes"]

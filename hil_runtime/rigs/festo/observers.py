@@ -103,14 +103,6 @@ class FestoEKFParams(FestoModel):
         5.0, unit="1/s", min=0.0, max=1e4,
         doc="std of the spool-opening rate error: the valve's own dynamics (a 2nd-order position loop, not "
             "the model's first-order lag) and null offset; lets the filter correct the opening")
-    valve_overlap: float = param(
-        0.015, unit="1", min=0.0, max=0.5,
-        doc="the spool's lap as a fraction of full travel: within +- this of the centre no edge opens beyond its "
-            "leak, beyond it the opening rises linearly to full (the edges see sign(s) max(0, |s| - lap) / (1 - lap)). "
-            "A production MPYE spool is nominally zero-lapped with a small positive lap; 0.015 (+-75 mV) is a class "
-            "value to be identified on the rig (the command band in which a centred slide does not move). The "
-            "slow tracking of seed 003 runs the valve within a few % of the centre, where the lap-free model "
-            "overestimates the flow 2-3x and the position-only pressures drift (docs/festo-observers.md)")
     sigma_opening: float = param(
         0.1, unit="1", min=0.0, max=10.0,
         doc="std of the effective valve opening's error (the lap, the null, the spool dynamics) as a pressure-rate "
@@ -909,6 +901,7 @@ class FestoEKF(Observer):
             est.velocity_m_s = xs[1]
             est.acceleration_m_s2 = xs[6]
             self.friction_n = xs[5]
+            est.disturbance_n = xs[5]
             pa = xs[2]
             pb = xs[3]
         else:
@@ -916,6 +909,7 @@ class FestoEKF(Observer):
             est.velocity_m_s = xb[1]
             est.acceleration_m_s2 = xb[6]
             self.friction_n = xb[5]
+            est.disturbance_n = xb[5]
             pa = xb[2]
             pb = xb[3]
         if est.pressures_pa is self._est_p:
@@ -1039,6 +1033,7 @@ class FestoFilterpyEKF(Observer):
         est.velocity_m_s = float(st[IV])
         est.acceleration_m_s2 = estimate_acceleration(self.params, st)
         self.friction_n = float(st[IF])
+        est.disturbance_n = self.friction_n
         est.pressures_pa[0] = st[IPA]
         est.pressures_pa[1] = st[IPB]
         est.valid = True

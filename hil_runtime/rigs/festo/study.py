@@ -13,8 +13,11 @@ through the virtual bus, the reference streamed by the supervisor) on the rig's 
 
 Each run: the sine starts at 0.5 s around mid-stroke (100 mm), learns for at least 10 s or two
 periods, then one period is judged (``tracking_window_s``): RMS and peak of the measured position
-minus the reference. The seed does not say how long it trained or over which period it measured;
-docs/festo-study.md says how our numbers differ from the seed's and why.
+minus the reference. Each cell runs ``repeats`` times with consecutive plant seeds (sensor noise,
+the sensors' linearity errors) and the tables give the mean: stick-slip at the reversals makes a
+single run's compensated RMS vary by up to +-25 % from seed to seed (docs/festo-study.md); the
+JSON rows keep every run's value (``*_runs``). The seed does not say how long it trained or over
+which period it measured; docs/festo-study.md says how our numbers differ from the seed's and why.
 """
 
 from __future__ import annotations
@@ -75,7 +78,7 @@ def run_cell(job: tuple[str, list[str], float, float, str, int | None]) -> dict[
     rep = run_sil(cfg, sc, None, seed=seed, plots=False, log_frames=False)
     tr = rep["tracking"]
     reasons = [c["reason"] for c in rep["state_changes"] if c["to"] in ("SAFE", "FAULT")]
-    out = {"amplitude_mm": amp, "frequency_hz": freq, "variant": variant, "rms_error_mm": tr["rms_error_mm"],
+    out = {"amplitude_mm": amp, "frequency_hz": freq, "variant": variant, "seed": seed, "rms_error_mm": tr["rms_error_mm"],
            "peak_error_mm": tr["peak_error_mm"], "window_s": [tr["t_from_s"], tr["t_to_s"]],
            "wall_s": round(time.perf_counter() - t0, 2), "safe": reasons,
            "pressure_rmse_kpa": rep["observer"]["pressure_rmse_kpa"]}
@@ -90,12 +93,22 @@ def cells() -> list[tuple[float, float]]:
     return out
 
 
+REPEATS = 3  # runs per cell and variant (plant seeds seed, seed + 1, ...): ~2 min for the whole study on 2 cores
+
+
 def run_study(config: Any, overrides: list[str], *, workers: int | None = None, seed: int | None = None,
-              progress: bool = True, only: list[tuple[float, float]] | None = None) -> dict[str, Any]:
-    """Every cell x variant (``only``: these (amplitude mm, frequency Hz) cells);
-    ``{"runs": [...], "table1": [...], "table2": [...], "meta": {...}}``."""
+              progress: bool = True, only: list[tuple[float, float]] | None = None,
+              repeats: int = REPEATS) -> dict[str, Any]:
+    """Every cell x variant x ``repeats`` plant seeds from ``seed`` (default ``ecu.seed``) on
+    (``only``: these (amplitude mm, frequency Hz) cells);
+    ``{"runs": [...], "table1": [...], "table2": [...], "meta": {...}}``, the rows the means over
+    the seeds."""
+    if repeats < 1:
+        raise ValueError(f"repeats: {repeats} must be >= 1")
     todo = cells() if only is None else [(float(a), float(f)) for a, f in only]
-    jobs = [(str(config.path), list(overrides), a, f, v, seed) for a, f in todo for v in VARIANTS]
+    base = int(seed) if seed is not None else int(config.ecu.seed)
+    seeds = [base + i for i in range(repeats)]
+    jobs = [(str(config.path), list(overrides), a, f, v, sd) for a, f in todo for v in VARIANTS for sd in seeds]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     t0 = time.perf_counter()
     runs: list[dict[str, Any]] = []
@@ -113,14 +126,20 @@ def run_study(config: Any, overrides: list[str], *, workers: int | None = None, 
     if progress:
         print()
     wall = time.perf_counter() - t0
-    by = {(r["amplitude_mm"], r["frequency_hz"], r["variant"]): r for r in runs}
+    by: dict[tuple[float, float, str], list[dict[str, Any]]] = {}
+    for r in runs:
+        by.setdefault((r["amplitude_mm"], r["frequency_hz"], r["variant"]), []).append(r)
 
     def row(a: float, f: float, seed_vals: tuple[float, float, float, float]) -> dict[str, Any]:
-        out: dict[str, Any] = {"amplitude_mm": a, "frequency_hz": f}
+        out: dict[str, Any] = {"amplitude_mm": a, "frequency_hz": f, "repeats": len(seeds)}
         for v in VARIANTS:
-            r = by[(a, f, v)]
-            out[f"peak_error_mm_{v}"] = r["peak_error_mm"]
-            out[f"rms_error_mm_{v}"] = r["rms_error_mm"]
+            rs = by[(a, f, v)]
+            rms = [r["rms_error_mm"] for r in rs]
+            peak = [r["peak_error_mm"] for r in rs]
+            out[f"peak_error_mm_{v}"] = round(sum(peak) / len(peak), 4)
+            out[f"rms_error_mm_{v}"] = round(sum(rms) / len(rms), 4)
+            out[f"rms_error_mm_{v}_runs"] = rms
+            out[f"peak_error_mm_{v}_runs"] = peak
         out["seed_peak_error_mm_uncompensated"], out["seed_peak_error_mm_compensated"] = seed_vals[0], seed_vals[1]
         out["seed_rms_error_mm_uncompensated"], out["seed_rms_error_mm_compensated"] = seed_vals[2], seed_vals[3]
         u, c = out["rms_error_mm_uncompensated"], out["rms_error_mm_compensated"]
@@ -133,7 +152,7 @@ def run_study(config: Any, overrides: list[str], *, workers: int | None = None, 
     t2 = [row(70.0, float(f), v) for f, v in SEED_TABLE2.items() if (70.0, float(f)) in todo]
     return {"runs": runs, "table1": t1, "table2": t2,
             "meta": {"config": str(config.path), "overrides": list(overrides), "workers": workers,
-                     "wall_time_s": round(wall, 1), "seed": seed if seed is not None else config.ecu.seed,
+                     "wall_time_s": round(wall, 1), "seeds": seeds,
                      "variants": {k: {"controller": c, "observer": o} for k, (c, o) in VARIANTS.items()},
                      "protocol": f"sine around {OFFSET_MM:g} mm from {START_S:g} s; learn >= {LEARN_S:g} s or two "
                                  f"periods; the next period judged"}}
@@ -181,7 +200,9 @@ def write(res: dict[str, Any], out: str | Path, plots: bool = True) -> list[Path
         md = _md(res[name], key, title) + ["", f"uncompensated: {VARIANTS['uncompensated'][0]}, compensated: "
                                                f"{VARIANTS['compensated'][0]} (observer {VARIANTS['compensated'][1]}); "
                                                f"sensorless: {VARIANTS['compensated_sensorless'][0]} on "
-                                               f"{VARIANTS['compensated_sensorless'][1]}",
+                                               f"{VARIANTS['compensated_sensorless'][1]}; each value the mean "
+                                               f"of {len(res['meta']['seeds'])} runs (plant seeds "
+                                               f"{', '.join(str(x) for x in res['meta']['seeds'])})",
                                            "", "acceptance: " + ", ".join(f"{k} {v}" for k, v in acc.items()), ""]
         p = out / f"{name}.md"
         atomic.write_text(p, "\n".join(md))
@@ -206,7 +227,10 @@ def plot_fig10(res: dict[str, Any], path: Path) -> Path | None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    runs = {r["variant"]: r for r in res["runs"] if (r["amplitude_mm"], r["frequency_hz"]) == FIG10_CELL and "trace" in r}
+    runs: dict[str, dict[str, Any]] = {}
+    for r in res["runs"]:  # the first seed's run of each variant
+        if (r["amplitude_mm"], r["frequency_hz"]) == FIG10_CELL and "trace" in r:
+            runs.setdefault(r["variant"], r)
     if not runs:
         return None
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(9, 6.5))
