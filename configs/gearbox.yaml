@@ -23,10 +23,10 @@ bus:
 
 loop:
   rate_hz: 1000.0                 # Hz; seed 000 Table 1: the EKF still tracks at a 1 ms sample time, the linear KF fails N->L
-  spin_us: 50.0                   # us; sleep until 50 us before each deadline, then busy-wait (real-time target: p99 jitter <= 50 us, README "Measured")
+  spin_us: 50.0                   # us; sleep until 50 us before each deadline, then busy-wait (real-time target: p99 jitter <= 50 us, docs/measured.md)
   phase_lock_us: 50.0             # us; each tick starts 50 us after the ECU's position frame arrived (the grid follows
                                   # its receive times, <= 5 us per tick): receive -> send p99 204-238 us with 20-50 us
-                                  # vs 555-1110 us free-running (README "Measured"); 50 us leaves room for arrival jitter
+                                  # vs 555-1110 us free-running (docs/measured.md); 50 us leaves room for arrival jitter
 
 frames:
   # Control inputs: E2E profile 2 (CRC + alive counter), checked before use.
@@ -85,14 +85,14 @@ logging:
 # just before the loop. Off here so the test tiers run as ordinary processes; on a bench PC set enabled: true
 # (or --set realtime.enabled=true). Each setting the OS refuses is logged as one warning line with the fix,
 # and the program runs on without it; report.json says what was applied ("realtime"). Measured effect:
-# README "Measured" (hil-runtime bench loop runs without and with this section).
+# docs/measured.md (hil-runtime bench loop runs without and with this section).
 realtime:
   enabled: false                  # true on a bench PC
   priority: 80                    # SCHED_FIFO of the daemon's loop thread (needs CAP_SYS_NICE or RLIMIT_RTPRIO >= 80,
                                   #   e.g. systemd LimitRTPRIO=80); cyclictest's customary priority; 0 = SCHED_OTHER
   ecu_priority: 79                # sim-ecu's loop, one below: on a shared core the daemon wins
   fifo_threads: true              # the frame-log writer thread at priority - 1: preempted at SCHED_OTHER while holding
-                                  #   the GIL it stalled the loop (measured: README "Measured")
+                                  #   the GIL it stalled the loop (measured: docs/measured.md)
   cpus: []                        # daemon CPU affinity, e.g. [1] with isolcpus=1 on the kernel command line; [] = any
   ecu_cpus: []                    # sim-ecu CPU affinity; [] = any
   mlockall: true                  # no page of the process is paged out (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK: the

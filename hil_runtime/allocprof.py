@@ -218,7 +218,7 @@ def profile_loop(config: Any, ticks: int = 2000, warmup: int = 1500, out_dir: st
     :param hook: called as ``hook(loop)`` before the measured ticks (tests inject a fault).
     :param writer_thread: run the log writer thread beside the ticks, as the daemon does (it
         then shares CPython's float free list with the loop: when it holds many floats at
-        once, a float of the loop is now and then allocated: see the README), instead of
+        once, a float of the loop is now and then allocated: see docs/limits.md), instead of
         draining the log ring between ticks.
     :returns: ``{"ticks", "allocations", "per_tick", "sites": [[where, native, count], ...],
         "state", "frames", "sent"}``.

@@ -1,4 +1,4 @@
-"""Worst-case CAN bus load of the configured traffic (README "CAN protocol").
+"""Worst-case CAN bus load of the configured traffic (docs/can-protocol.md).
 
 A classic base-format (11-bit) data frame with ``n`` data bytes has 47 + 8n bits
 (SOF, id, RTR, IDE, r0, DLC, data, CRC, delimiters, ACK, EOF, intermission) of

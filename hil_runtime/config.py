@@ -211,7 +211,7 @@ class EcuConfig:
     seed: int = param(1, min=0, doc="RNG seed of the plant (sensor noise)")
     start_position_mm: float = param(0.0, unit="mm", doc="main piston position at start")
     faults: list[FaultSpec] = param(default_factory=list, doc="faults sim-ecu injects, each {kind, start_s, duration_s, "
-                                    "...} (README: Fault injection; keys in ecu.faults[] below)")
+                                    "...} (docs/running.md: Fault injection; keys in ecu.faults[] below)")
 
     @property
     def command_timeout_s(self) -> float:

@@ -6,7 +6,7 @@ skips the deadlines it missed (counted, reported in the status frame), never
 bursts. SIGINT/SIGTERM: the safe command is sent, logs are flushed, the report
 is written, exit 0.
 
-Bench-grade lifecycle (README "Operating on a bench"):
+Bench-grade lifecycle (docs/operating.md):
 
 * systemd (``Type=notify``, :mod:`hil_runtime.sdnotify`): ``STATUS=`` on every state
   change, bus event and reload (and at most once a second when the rejection counters

@@ -60,7 +60,7 @@ if __name__ == "__main__":
     import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "README.md"
+    path = Path(__file__).resolve().parents[1] / "docs" / "configuration.md"
     if "--write" in sys.argv:
         path.write_text(splice(path.read_text()))
     else:

@@ -2,7 +2,7 @@
 # configs/gearbox.yaml (or pass the same with sim-ecu --fault KIND:key=value,...).
 # Every kind once, one after another, on the ECU's clock (s since start). Each fault: kind,
 # start_s, duration_s (omit or null: until the end) and the keys of its kind; a key the kind
-# does not take is an error. What the daemon makes of each: README "Fault injection".
+# does not take is an error. What the daemon makes of each: docs/running.md, "Fault injection".
 # Comment out what you do not want; the list may be empty ([]: no fault, the default).
 ecu:
   faults:

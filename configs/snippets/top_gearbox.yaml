@@ -18,7 +18,7 @@ bus:
 
 loop:
   rate_hz: 1000.0                 # Hz; seed 000 Table 1: the EKF still tracks at a 1 ms sample time, the linear KF fails N->L
-  spin_us: 50.0                   # us; sleep until 50 us before each deadline, then busy-wait (real-time target: p99 jitter <= 50 us, README "Measured")
+  spin_us: 50.0                   # us; sleep until 50 us before each deadline, then busy-wait (real-time target: p99 jitter <= 50 us, docs/measured.md)
 
 frames:
   # Control inputs: E2E profile 2 (CRC + alive counter), checked before use.

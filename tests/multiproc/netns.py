@@ -1,4 +1,4 @@
-"""Run a command inside a private network namespace with only loopback (README "Tests", multi-process tier)."""
+"""Run a command inside a private network namespace with only loopback (docs/testing.md, multi-process tier)."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 For every fault: what the daemon detects (rejection counter, freshness timeout, supply,
 plausibility), after how many control periods, which state it reaches, what its
 RuntimeStatus frame says (decoded from the bytes it sends) and what the real-time
-daemon's log says for that state change. The README's "Fault injection" table is this
+daemon's log says for that state change. The "Fault injection" table of docs/running.md is this
 file's summary; numbers derive from the config (timeouts, periods), not from a run.
 
 The bench runs the tick order of ``hil_runtime.sil.run_sil`` (ECU, bench supervisor,
