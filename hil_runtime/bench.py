@@ -476,16 +476,16 @@ def run_window(spec: dict[str, Any]) -> dict[str, Any]:
         start("sim-ecu", [py, "-m", "sim_ecu", config, *sets, "--duration", f"{total + 30:.1f}",
                           "--summary", str(out / "ecu.json")])
         if not wait_for("sim-ecu", "realtime (ecu)", 60):
-            raise BenchError("sim-ecu did not start its loop within 60 s; see sim-ecu.log")
+            raise BenchError(f"sim-ecu did not start its loop within 60 s; see {out / 'sim-ecu.log'}")
         # the supervisor first: its start-up (imports, ~1-2 s of CPU, more on a loaded machine) once
         # came after a 3.5 s daemon run was over, which then never saw a setpoint (READY -> SAFE)
         start("supervise", [py, "-m", "hil_runtime", "supervise", config, *sets, "--scenario", str(scenario)])
         if not wait_for("supervise", "streaming ", 60):
-            raise BenchError("hil-runtime supervise did not start streaming within 60 s; see supervise.log")
+            raise BenchError(f"hil-runtime supervise did not start streaming within 60 s; see {out / 'supervise.log'}")
         start("hil-runtime", [py, "-m", "hil_runtime", "run", config, *sets, "--out", str(out / "run"),
                               "--duration", f"{total:.3f}", "--scenario-name", "bench_loop"])
         if not wait_for("hil-runtime", "realtime (daemon)", 60):
-            raise BenchError("hil-runtime did not start its loop within 60 s; see hil-runtime.log")
+            raise BenchError(f"hil-runtime did not start its loop within 60 s; see {out / 'hil-runtime.log'}")
         loop_start = time.monotonic()
         time.sleep(max(0.0, loop_start + warmup - time.monotonic()))
         cpu0 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
@@ -664,7 +664,7 @@ def analyse_run(out: Path, config: Any, warmup: float, seconds: float) -> dict[s
     report_path = out / "run" / "report.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else None
     if report is None:
-        run["errors"].append("the daemon wrote no report.json; see hil-runtime.log")
+        run["errors"].append(f"the daemon wrote no report.json; see {out / 'hil-runtime.log'}")
     ecu_path = out / "ecu.json"
     ecu = json.loads(ecu_path.read_text()) if ecu_path.exists() else {}
     run["realtime"] = {"daemon": (report or {}).get("realtime"), "sim-ecu": ecu.get("realtime")}
@@ -724,6 +724,11 @@ def bench_loop(config: Any, config_path: str, overrides: list[str], seconds: flo
                modes: tuple[str, ...] = ("without_rt", "with_rt")) -> dict[str, Any]:
     """Both runs, one after the other, each in its own window; returns the JSON-ready result."""
     where = choose_bus(bus)
+    from .rt import missing_interface_package
+
+    missing = missing_interface_package(where["interface"])
+    if missing is not None:  # before anything starts
+        raise BenchError(f"bench loop on {where['where']}: {missing}")
     ct_path = cyclictest_path() if cyclictest else None
     keep = out_dir is not None
     base = Path(out_dir) if keep else Path(tempfile.mkdtemp(prefix="bench-loop-"))
@@ -797,7 +802,11 @@ def bench_loop(config: Any, config_path: str, overrides: list[str], seconds: flo
         result["runs"][mode] = run
     _end_load(result["machine"])
     if not keep:
-        shutil.rmtree(base, ignore_errors=True)
+        if any(r.get("errors") for r in result["runs"].values()):
+            result["out_dir"] = str(base)  # the errors name logs in it: kept (said in the result)
+            result["out_dir_kept"] = "a run had errors; its logs are here"
+        else:
+            shutil.rmtree(base, ignore_errors=True)
     return result
 
 
@@ -926,6 +935,8 @@ def _cmd_loop(args: argparse.Namespace) -> int:
     write_json(args.json, res)
     print(format_loop(res))
     print(f"result: {args.json}")
+    if res.get("out_dir_kept"):
+        print(f"logs kept in {res['out_dir']} ({res['out_dir_kept']})")
     failed = [m for m, r in res["runs"].items() if r.get("errors")]
     return 1 if failed else 0
 

@@ -23,6 +23,21 @@ log = logging.getLogger(__name__)
 
 
 KERNEL_FILTER_INTERFACES = ("socketcan",)
+#: python-can interfaces that need a package python-can does not install: interface -> (module, pip name)
+INTERFACE_PACKAGES = {"udp_multicast": ("msgpack", "msgpack")}
+
+
+def missing_interface_package(interface: str) -> str | None:
+    """One line saying which package the python-can ``interface`` needs and how to install it, when it
+    is not importable; None when nothing is missing. Checked before anything starts."""
+    need = INTERFACE_PACKAGES.get(interface)
+    if need is None:
+        return None
+    try:
+        __import__(need[0])
+    except ImportError:
+        return f"bus.interface {interface} needs the {need[0]} package: pip install {need[1]}"
+    return None
 
 
 def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
@@ -35,6 +50,9 @@ def open_bus(config: Any, consumed: Iterable[str] = ()) -> can.BusABC:
     rest queued); :func:`drain` filters them instead, by :func:`accepted_ids`.
     """
     b = config.bus
+    missing = missing_interface_package(b.interface)
+    if missing is not None:
+        raise BusError(missing)
     kwargs: dict[str, Any] = {
         "interface": b.interface,
         "channel": b.channel,

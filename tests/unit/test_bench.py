@@ -291,3 +291,75 @@ def test_read_tick_columns_falls_back_without_the_scheduler_columns(tmp_path):
     p.write_text("t_s,state\n0.001,READY\n")
     t, k, late = bench.read_tick_columns(p)
     assert list(t) == [0.001] and k is None and late is None
+
+
+# ----------------------------------------------------------------------------- packages and kept logs
+
+
+def test_a_missing_interface_package_is_named_before_anything_starts(monkeypatch, tmp_path):
+    """udp_multicast needs msgpack (python-can does not install it): bench loop says so in one line,
+    and starts no process; the daemon's bus opening says the same."""
+    import sys
+
+    from hil_runtime import rt
+    from hil_runtime.errors import BusError
+
+    monkeypatch.setitem(sys.modules, "msgpack", None)  # import msgpack -> ImportError
+    msg = "bus.interface udp_multicast needs the msgpack package: pip install msgpack"
+    assert rt.missing_interface_package("udp_multicast") == msg
+    assert rt.missing_interface_package("socketcan") is None and rt.missing_interface_package("virtual") is None
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / "gearbox.yaml",
+                      ["bus.interface=udp_multicast", "bus.channel=239.74.163.2"])
+    with pytest.raises(BusError, match=msg):
+        rt.open_bus(cfg)
+    monkeypatch.setattr(bench, "choose_bus", lambda b: {"interface": "udp_multicast", "channel": "239.74.163.2",
+                                                        "netns": True, "where": "udp_multicast in a netns"})
+
+    def no_process(*a, **k):
+        raise AssertionError("a process was started")
+
+    monkeypatch.setattr(bench.subprocess, "Popen", no_process)
+    with pytest.raises(bench.BenchError) as ei:
+        bench.bench_loop(cfg, "configs/gearbox.yaml", [], 1.0, out_dir=tmp_path / "b")
+    assert str(ei.value) == f"bench loop on udp_multicast in a netns: {msg}"
+
+
+def test_bench_loop_keeps_its_temporary_logs_when_a_run_has_errors(monkeypatch, tmp_path):
+    """An error that names a log keeps that log: without --keep the runs go to a temporary
+    directory, removed after a clean run and kept (and said) after one with errors."""
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / "gearbox.yaml")
+    monkeypatch.setattr(bench, "choose_bus", lambda b: {"interface": "socketcan", "channel": "vcan9",
+                                                        "netns": False, "where": "SocketCAN vcan9"})
+    monkeypatch.setattr(bench.tempfile, "mkdtemp", lambda prefix: str(tmp_path / "tmp-run"))
+
+    class Done:  # a child that ends at once (also what machine_info's subprocess.run gets)
+        returncode = 0
+        args = ()
+
+        def __init__(self, *a, **k):
+            pass
+
+        def wait(self, timeout=None):
+            return 0
+
+        def poll(self):
+            return 0
+
+        def communicate(self, *a, **k):
+            return ("", "")
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(bench.subprocess, "Popen", Done)
+    errors = {"without_rt": [], "with_rt": []}
+    monkeypatch.setattr(bench, "analyse_run", lambda out, *a: {"errors": list(errors[out.name])})
+    res = bench.bench_loop(cfg, "configs/gearbox.yaml", [], 1.0, cyclictest=False)
+    assert res["out_dir"] is None and "out_dir_kept" not in res and not (tmp_path / "tmp-run").exists()
+    errors["with_rt"] = [f"sim-ecu did not start its loop within 60 s; see {tmp_path / 'tmp-run' / 'with_rt'}/sim-ecu.log"]
+    res = bench.bench_loop(cfg, "configs/gearbox.yaml", [], 1.0, cyclictest=False)
+    assert res["out_dir"] == str(tmp_path / "tmp-run") and (tmp_path / "tmp-run" / "with_rt").is_dir()
+    assert res["out_dir_kept"] == "a run had errors; its logs are here"
