@@ -6,9 +6,13 @@ bytes from :class:`TxFrame`.
 
 * Every signal's DBC unit maps to an SI factor (:data:`UNIT_TO_SI`); code
   sees SI only. An unknown unit is refused when the database is loaded.
-* E2E-protected messages (custom message attribute ``E2EDataId``) carry a CRC8
-  in byte 0 (signal ``CRC``) and a 4-bit alive counter (signal ``Counter``),
-  computed and checked with ``cantools.autosar.end_to_end`` (profile 2).
+* E2E-protected messages carry a CRC8 in byte 0 (signal ``CRC``) and a 4-bit
+  alive counter (signal ``Counter``), computed and checked as AUTOSAR E2E
+  profile 2 with ``cantools.autosar.end_to_end``: the CRC covers bytes 1.. and
+  the data id of the frame's counter value, ``DataIDList[counter]``. The list is
+  the custom message attribute ``E2EDataIDList`` (16 byte values, one per counter
+  value, as a profile-2 ECU configures it), or ``E2EDataId`` (one value used for
+  every counter: a list of 16 equal entries); docs/can-protocol.md.
 * A received frame is checked in the order length -> CRC -> counter -> range;
   the first failure rejects it, is counted by reason, and leaves the last good
   values untouched (opendbc's parser does the same).
@@ -60,8 +64,10 @@ UNIT_TO_SI: dict[str, float] = {
     "": 1.0,
 }
 
-#: Name of the custom DBC message attribute holding the E2E profile 2 data id.
+#: Name of the custom DBC message attribute holding one E2E profile 2 data id for every counter value.
 E2E_ATTRIBUTE = "E2EDataId"
+#: Name of the custom DBC message attribute holding profile 2's DataIDList: 16 data ids, one per counter value.
+E2E_LIST_ATTRIBUTE = "E2EDataIDList"
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
 
@@ -165,21 +171,48 @@ def get_message(db: Database, name: str) -> Message:
         raise CodecError(f"message {name!r} not in the DBC; messages: {', '.join(sorted(m.name for m in db.messages))}") from None
 
 
-def e2e_data_id(message: Message) -> int | None:
-    """The profile 2 data id of an E2E-protected message, else None."""
+def e2e_data_ids(message: Message) -> tuple[int, ...] | None:
+    """Profile 2's DataIDList of an E2E-protected message (16 data ids, the one of counter value
+    ``c`` at index ``c``), else None. From ``E2EDataIDList`` (16 integers 0..255, separated by
+    commas or blanks) or ``E2EDataId`` (one id for every counter value)."""
     attrs = message.dbc.attributes if message.dbc is not None else {}
-    attr = attrs.get(E2E_ATTRIBUTE)
-    if attr is None:
+    one = attrs.get(E2E_ATTRIBUTE)
+    many = attrs.get(E2E_LIST_ATTRIBUTE)
+    if one is None and many is None:
         return None
+    if one is not None and many is not None:
+        raise CodecError(f"{message.name}: has both {E2E_ATTRIBUTE} and {E2E_LIST_ATTRIBUTE}; give one")
     names = {s.name for s in message.signals}
+    attr_name = E2E_ATTRIBUTE if one is not None else E2E_LIST_ATTRIBUTE
     missing = [n for n in (CRC_SIGNAL, COUNTER_SIGNAL) if n not in names]
     if missing:
-        raise CodecError(f"{message.name}: has {E2E_ATTRIBUTE} but no signal {', '.join(missing)}")
+        raise CodecError(f"{message.name}: has {attr_name} but no signal {', '.join(missing)}")
     crc = message.get_signal_by_name(CRC_SIGNAL)
     ctr = message.get_signal_by_name(COUNTER_SIGNAL)
     if (crc.start, crc.length) != (0, 8) or (ctr.start, ctr.length) != (8, 4) or message.length < 2:
         raise CodecError(f"{message.name}: E2E profile 2 needs CRC at bits 0-7 and Counter at bits 8-11")
-    return int(attr.value)
+    if one is not None:
+        return (int(one.value),) * 16
+    text = str(many.value)
+    parts = [t for t in text.replace(",", " ").split() if t]
+    try:
+        ids = tuple(int(t, 0) for t in parts)
+    except ValueError:
+        raise CodecError(f"{message.name}: {E2E_LIST_ATTRIBUTE} {text!r} is not a list of integers") from None
+    if len(ids) != 16:
+        raise CodecError(f"{message.name}: {E2E_LIST_ATTRIBUTE} has {len(ids)} data ids; profile 2 needs 16, one per "
+                         "counter value 0..15")
+    bad = [i for i in ids if not 0 <= i <= 255]
+    if bad:
+        raise CodecError(f"{message.name}: {E2E_LIST_ATTRIBUTE}: data id {bad[0]} is not a byte (0..255)")
+    return ids
+
+
+def e2e_data_id(message: Message) -> int | None:
+    """The data id of counter value 0 of an E2E-protected message (all of them: :func:`e2e_data_ids`),
+    else None."""
+    ids = e2e_data_ids(message)
+    return None if ids is None else ids[0]
 
 
 def counter_signal(message: Message) -> Any | None:
@@ -230,7 +263,7 @@ def profile2_crc(payload: bytes | bytearray, data_id: int) -> int:
     return t[crc ^ data_id] ^ 0xFF
 
 
-def _crc_expr(data: str, length: int, data_id: int, off: str = "") -> str:
+def _crc_expr(data: str, length: int, data_id: int | str, off: str = "") -> str:
     """Unrolled source of :func:`profile2_crc` over ``data[off + 1:off + length]`` (``_T`` = the table)."""
     e = "0xFF"
     for i in range(1, length):
@@ -290,10 +323,11 @@ def fast_path_problem(message: Message) -> str | None:
         if used & bits:
             return f"signal {s.name} overlaps another signal"
         used |= bits
-    data_id = e2e_data_id(message)
-    if data_id is not None:
-        if not 0 <= data_id <= 255:
-            return f"E2E data id {data_id} is not a byte"
+    data_ids = e2e_data_ids(message)
+    if data_ids is not None:
+        bad = [i for i in data_ids if not 0 <= i <= 255]
+        if bad:
+            return f"E2E data id {bad[0]} is not a byte"
         crc = message.get_signal_by_name(CRC_SIGNAL)
         if type(crc.conversion) is not IdentityConversion or crc.is_signed or not _limit_ok(crc, 0, 0):
             return f"signal {CRC_SIGNAL} is not a plain unsigned byte that may be 0"
@@ -413,6 +447,8 @@ def _build_encoder(tx: TxFrame) -> tuple[Callable[..., None], str]:
     if tx.counter_name is None:
         out.append(f"    if counter is not None: {slow}")
     out += ["    sat = self.saturate"] + [f"    b{k} = 0.0" for k in range(n)] + ["    try:"]
+    if not tx._factors:  # a message of only CRC and counter: nothing to scale
+        out.append("        pass")
     for i, ((name, factor), (sat_lo, sat_hi)) in enumerate(zip(tx._factors, tx._limits)):
         s = sigs[name]
         conv = s.conversion
@@ -480,8 +516,11 @@ def _build_encoder(tx: TxFrame) -> tuple[Callable[..., None], str]:
             out.append(f"    b{k} += {e} * {float(1 << shift)!r}" if shift else f"    b{k} += {e}")
     for k in range(n):
         out.append(f"    buf[o + {k}] = int(b{k})" if k else "    buf[o] = int(b0)")
-    if tx.e2e:  # CRC in byte 0 (fast_path_problem), computed over the bytes just written
-        out += [f"    crc = {_crc_expr('buf', n, tx.data_id, 'o')}",
+    if tx.e2e:  # CRC in byte 0 (fast_path_problem), computed over the bytes just written, with the data id of
+        # the counter value written into byte 1 (a tuple index by a small int: no object)
+        did = tx.data_id if tx.single_data_id else "_DID[buf[o + 1] & 15]"
+        ns["_DID"] = tx.data_ids
+        out += [f"    crc = {_crc_expr('buf', n, did, 'o')}",
                 "    buf[o] = crc ^ 0xFF if corrupt_crc else crc"]
     src = "\n".join(out) + "\n"
     return _make(src, "encode_into", ns), src
@@ -501,7 +540,9 @@ def _build_checker(rx: RxFrame) -> tuple[Callable[..., RejectReason | None], str
     n = rx.length
     out = ["def check_at(self, d, o, n):", f"    if n != {n}: return _LENGTH"]
     if rx.e2e:
-        out.append(f"    if d[o] != {_crc_expr('d', n, rx.data_id, 'o')}: return _CRC")
+        did = rx.data_id if rx.single_data_id else "_DID[d[o + 1] & 15]"
+        ns["_DID"] = rx.data_ids
+        out.append(f"    if d[o] != {_crc_expr('d', n, did, 'o')}: return _CRC")
     # decode every value first (as cantools does, before the counter check) ...
     values, checks, generic = [], [], False
     for i, (name, lo, hi, factor) in enumerate(rx._limits):
@@ -560,8 +601,11 @@ class _FrameBase:
         self.frame_id: int = self.message.frame_id
         self.length: int = self.message.length
         self.period_s: float | None = period_s(self.message)
-        self.data_id: int | None = e2e_data_id(self.message)
-        self.e2e = self.data_id is not None
+        #: profile 2's DataIDList (16 ids, index = counter value), None: not E2E-protected
+        self.data_ids: tuple[int, ...] | None = e2e_data_ids(self.message)
+        self.e2e = self.data_ids is not None
+        self.data_id: int | None = self.data_ids[0] if self.data_ids is not None else None
+        self.single_data_id = self.data_ids is not None and len(set(self.data_ids)) == 1
         ctr = counter_signal(self.message)
         self.counter_name: str | None = ctr.name if ctr is not None else None
         self._counter_mod = 1 << ctr.length if ctr is not None else 0
@@ -694,7 +738,7 @@ class TxFrame(_FrameBase):
         except Exception as exc:  # cantools EncodeError: out of range etc.
             raise CodecError(f"{self.name}: {exc}") from None
         if self.e2e:
-            out = apply_profile2_crc(data, self.data_id)
+            out = apply_profile2_crc(data, self.data_ids[data[1] & 0x0F])
             assert out is not None  # length >= 2 is checked at construction
             if corrupt_crc:
                 out[0] ^= 0xFF
@@ -794,7 +838,7 @@ class RxFrame(_FrameBase):
         try:
             if len(data) != self.length:
                 return RejectReason.length
-            if self.e2e and not check_profile2_crc(data, self.data_id):
+            if self.e2e and not check_profile2_crc(data, self.data_ids[data[1] & 0x0F]):
                 return RejectReason.crc
             decoded = self.message.decode(data, decode_choices=False, scaling=True)
         except Exception:  # noqa: BLE001 - never raise on bus input; undecodable = out of range
@@ -909,6 +953,7 @@ __all__ = [
     "load_dbc",
     "check_units",
     "e2e_data_id",
+    "e2e_data_ids",
     "counter_signal",
     "period_s",
     "get_message",

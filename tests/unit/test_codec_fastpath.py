@@ -17,12 +17,13 @@ from pathlib import Path
 
 import crccheck
 import pytest
-from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
+from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc, compute_profile2_crc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hil_runtime import codec
-from hil_runtime.codec import RxFrame, RxRouter, TxFrame
+from hil_runtime.codec import RejectReason, RxFrame, RxRouter, TxFrame
+from hil_runtime.errors import CodecError
 
 ROOT = Path(__file__).resolve().parents[2]
 GEARBOX = codec.load_dbc(ROOT / "dbc" / "gearbox.dbc")
@@ -100,7 +101,9 @@ ODD_SLOW = {
     "ScaledCounter": "counter Counter",
 }
 #: (db, message) pairs with a fast path, for the equivalence tests.
-FAST_CASES = [(GEARBOX, n) for n in GEARBOX_NAMES] + [(ODD, n) for n in ODD_FAST]
+FESTO = codec.load_dbc(ROOT / "dbc" / "festo.dbc")  # its control messages carry 16-entry E2EDataIDLists
+FESTO_NAMES = sorted(m.name for m in FESTO.messages)
+FAST_CASES = [(GEARBOX, n) for n in GEARBOX_NAMES] + [(ODD, n) for n in ODD_FAST] + [(FESTO, n) for n in FESTO_NAMES]
 CASE_IDS = [n for _, n in FAST_CASES]
 
 SETTINGS = settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
@@ -361,7 +364,7 @@ def _frame_strategy(db, name):
     """Payloads: random bytes of any/right length, and right-length frames with a valid CRC and a counter step."""
     m = db.get_message_by_name(name)
     n = m.length
-    data_id = codec.e2e_data_id(m)
+    data_id = codec.e2e_data_ids(m)  # the 16-entry list (None: not E2E-protected)
     right = st.binary(min_size=n, max_size=n)
     step = st.sampled_from([0, 1, 1, 1, 2, 3, 15]) | st.integers(0, 15)
     return st.one_of(
@@ -383,8 +386,8 @@ def _materialize(kind, payload, step, rx, data_id):
         mask = (rx._counter_mod - 1) << sig.start
         w = (int.from_bytes(b, "little") & ~mask) | (c << sig.start)
         b = bytearray(w.to_bytes(len(b), "little"))
-    if data_id is not None:
-        b[0] = codec.profile2_crc(b, data_id)
+    if data_id is not None:  # the data id of the frame's counter value
+        b[0] = codec.profile2_crc(b, data_id[b[1] & 0x0F])
     return bytes(b)
 
 
@@ -451,3 +454,92 @@ def test_roundtrip_fast_tx_to_fast_rx(case_frames):
             sig = db.get_message_by_name(name).get_signal_by_name(k)
             factor = dict(tx._factors)[k]
             assert rx.values[k] == pytest.approx(v, abs=abs(sig.scale) * factor * 0.5000001 + 1e-12)
+
+
+# ----------------------------------------------------------------------------- profile 2's DataIDList
+
+
+def _autosar_message(db, name):
+    """The same message as cantools holds it when its ARXML gives profile 2 with a DataIDList:
+    cantools' message-based helpers then use data_ids[counter]."""
+    from cantools.database.can.formats.arxml.end_to_end_properties import AutosarEnd2EndProperties
+    from cantools.database.can.formats.arxml.message_specifics import AutosarMessageSpecifics
+
+    m = db.get_message_by_name(name)
+    e2e = AutosarEnd2EndProperties()
+    e2e.category = "Profile2"
+    e2e.data_ids = list(codec.e2e_data_ids(m))
+    e2e.payload_length = m.length
+    spec = AutosarMessageSpecifics()
+    spec._e2e = e2e
+    m.autosar = spec
+    return m
+
+
+@pytest.mark.parametrize("name", ["ValveCommand", "ActuatorPosition", "PositionRequest"])
+def test_data_id_list_frames_equal_cantools_bit_for_bit(name):
+    """festo's control messages use a 16-entry DataIDList: every counter value's frame, on both
+    paths, carries the CRC cantools' profile-2 helpers compute with data_ids[counter], and a
+    receiver accepts exactly those (a CRC made with another counter's id is rejected)."""
+    m = _autosar_message(FESTO, name)
+    ids = codec.e2e_data_ids(m)
+    assert len(set(ids)) == 16  # a real list, not one id
+    fast, slow = TxFrame(FESTO, name), TxFrame(FESTO, name, fast=False)
+    assert fast.fast and not fast.single_data_id
+    values = {s: 0.0 for s in fast.signals}
+    if "ValveVoltage" in values:
+        values["ValveVoltage"] = 5.0
+    if "Position" in values:
+        values["Position"] = 0.1
+    rx_fast, rx_slow = RxFrame(FESTO, name), RxFrame(FESTO, name, fast=False)
+    for c in range(16):
+        a = fast.encode(values, counter=c)
+        assert a == slow.encode(values, counter=c)
+        assert a[0] == compute_profile2_crc(a, m) == codec.profile2_crc(a, ids[c])
+        assert check_profile2_crc(a, m) is True
+        assert rx_fast.check(a) is None and rx_slow.check(a) is None
+        wrong = bytearray(a)
+        wrong[0] = codec.profile2_crc(wrong, ids[(c + 1) % 16])  # the next counter value's id
+        rx_fast.reset(), rx_slow.reset()
+        assert rx_fast.check(bytes(wrong)) is RejectReason.crc and rx_slow.check(bytes(wrong)) is RejectReason.crc
+        rx_fast.reset(), rx_slow.reset()
+    # frames made by cantools' helper are accepted
+    b = bytearray(a)
+    b[1] = (b[1] & 0xF0) | 7
+    out = apply_profile2_crc(bytes(b), m)
+    assert RxFrame(FESTO, name).check(bytes(out)) is None
+
+
+def _dbc_with(attrs: str) -> str:
+    return ('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A B\n\n'
+            'BO_ 16 P: 2 A\n SG_ CRC : 0|8@1+ (1,0) [0|255] "" B\n SG_ Counter : 8|4@1+ (1,0) [0|15] "" B\n\n'
+            'BA_DEF_ BO_  "E2EDataId" INT 0 255;\nBA_DEF_ BO_  "E2EDataIDList" STRING ;\n'
+            'BA_DEF_DEF_  "E2EDataId" 0;\nBA_DEF_DEF_  "E2EDataIDList" "";\n' + attrs)
+
+
+@pytest.mark.parametrize("attrs,msg", [
+    ('BA_ "E2EDataIDList" BO_ 16 "1,2,3";\n', "P: E2EDataIDList has 3 data ids; profile 2 needs 16, one per counter value 0..15"),
+    ('BA_ "E2EDataIDList" BO_ 16 "1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,x";\n',
+     "P: E2EDataIDList '1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,x' is not a list of integers"),
+    ('BA_ "E2EDataIDList" BO_ 16 "1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 300";\n',
+     "P: E2EDataIDList: data id 300 is not a byte (0..255)"),
+    ('BA_ "E2EDataId" BO_ 16 5;\nBA_ "E2EDataIDList" BO_ 16 "0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15";\n',
+     "P: has both E2EDataId and E2EDataIDList; give one"),
+])
+def test_bad_data_id_lists_are_refused(tmp_path, attrs, msg):
+    path = tmp_path / "bad.dbc"
+    path.write_text(_dbc_with(attrs))
+    db = codec.load_dbc(path)
+    with pytest.raises(CodecError) as ei:
+        TxFrame(db, "P")
+    assert str(ei.value) == msg
+
+
+def test_a_list_in_blanks_or_hex_and_one_id_for_all_are_the_same_profile(tmp_path):
+    ids = [0x10 + k for k in range(16)]
+    path = tmp_path / "ok.dbc"
+    path.write_text(_dbc_with('BA_ "E2EDataIDList" BO_ 16 "' + " ".join(hex(i) for i in ids) + '";\n'))
+    assert codec.e2e_data_ids(codec.load_dbc(path).get_message_by_name("P")) == tuple(ids)
+    path.write_text(_dbc_with('BA_ "E2EDataId" BO_ 16 9;\n'))
+    tx = TxFrame(codec.load_dbc(path), "P")
+    assert tx.data_ids == (9,) * 16 and tx.single_data_id and tx.data_id == 9
