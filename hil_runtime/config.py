@@ -674,12 +674,21 @@ def _validate(path: Path, raw: dict[str, Any]) -> Config:
                     p.add(where, f"{kind} {plug.type!r} measures {sig!r}, which position message {pos_msg.name} "
                                  f"does not carry; its signals: {', '.join(have)}")
     for obs in [plugins.get("observer")] if plugins.get("observer") is not None else []:
-        for kind, plug in [("controller", plugins.get("controller"))] + [("controller", c) for c in
-                                                                          maps["controller"].values()]:
+        for kind, plug in [("selected", plugins.get("controller"))] + [("controller", c) for c in
+                                                                        maps["controller"].values()]:
             if plug is not None and getattr(plug.cls, "needs_acceleration", False) and \
                     not getattr(obs.cls, "estimates_acceleration", True):
                 p.add("controller" if plug is plugins.get("controller") else f"controllers.{plug.name}",
                       f"controller {plug.type!r} needs an acceleration estimate; observer {obs.type!r} gives none")
+            sel = plugins.get("controller")
+            if plug is not None and sel is not None and plug.name == sel.name and kind != "selected":
+                continue  # the selected entry: reported once, as controller
+            if plug is not None and getattr(plug.params, "compensation_input", None) == "observer" and \
+                    not getattr(obs.cls, "estimates_disturbance", False):
+                where = "controller" if plug is plugins.get("controller") else f"controllers.{plug.name}"
+                p.add(f"{where}.params.compensation_input",
+                      f"observer: controller {plug.type!r} compensates the observer's disturbance force; observer "
+                      f"{obs.type!r} estimates none (select one that does, or compensation_input: hybrid)")
 
     # -- ecu fault schedule against the plant's valves and supply
     if sec["ecu"] is not None and sec["ecu"].faults:

@@ -24,6 +24,9 @@ Contract (checked for every registered observer by tests/unit/test_contracts.py)
   through a model (the position plausibility check relies on it); a kinematic filter on
   the position alone sets False (it follows a stuck sensor, and ``check`` says so).
 * ``n_chambers``: how many chamber pressures :attr:`estimate` carries.
+* ``estimates_disturbance``: True when it fills ``estimate.disturbance_n`` (a force the control
+  model misses, e.g. a friction state); a controller that compensates it is refused with an
+  observer that does not (checked by the config loader).
 
 Model values (areas, masses, supply, ...) come from the rig's ``model:`` section: the
 config loader fills the ``Params`` fields that share a name with a field of the rig's model
@@ -83,6 +86,7 @@ class Observer(ABC):
     inputs: ClassVar[tuple[str, ...]]
     measures: ClassVar[tuple[str, ...]] = ()
     predicts_motion: ClassVar[bool] = True
+    estimates_disturbance: ClassVar[bool] = False
     n_chambers: ClassVar[int] = 2
 
     def __init__(self, params: Any, dt_s: float) -> None:

@@ -140,3 +140,22 @@ def test_bad_scenarios_exit_2_without_a_traceback(tmp_path, capsys, text, line):
     err = capsys.readouterr().err
     assert ei.value.code == 2
     assert f"error: {sc}: {line}" in err and "Traceback" not in err, err
+
+
+def test_compensating_the_observers_disturbance_needs_an_observer_that_estimates_one(monkeypatch):
+    """compensation_input: observer (fl_pid_nn_sensorless's default) with an observer that fills no
+    Estimate.disturbance_n would silently compensate nothing: refused, naming the entry."""
+    from hil_runtime.rigs.festo.observers import FestoEKF
+
+    load_config(FESTO, ["controller=fl_pid_nn_sensorless", "observer=ekf"])  # loads
+    monkeypatch.setattr(FestoEKF, "estimates_disturbance", False)
+    got = problems(FESTO, ["controller=fl_pid_nn_sensorless", "observer=ekf"])
+    assert got == ["controller.params.compensation_input: observer: controller 'fl_pid_nn_sensorless' compensates the "
+                   "observer's disturbance force; observer 'ekf' estimates none (select one that does, or "
+                   "compensation_input: hybrid)"]
+    # an entry of the controllers: map that is not selected is checked too
+    got = problems(FESTO, ["observer=ekf"])
+    assert got == ["controllers.fl_pid_nn_sensorless.params.compensation_input: observer: controller "
+                   "'fl_pid_nn_sensorless' compensates the observer's disturbance force; observer 'ekf' estimates "
+                   "none (select one that does, or compensation_input: hybrid)"]
+    load_config(FESTO, ["observer=ekf", "controllers.fl_pid_nn_sensorless.params.compensation_input=hybrid"])

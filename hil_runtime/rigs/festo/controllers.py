@@ -490,7 +490,8 @@ class FlPidNNParams(FlPidParams):
                                         "0 to the estimate's at |v_est| >= compensation_switch_m_s (a stuck slide gets "
                                         "the breakaway force in the direction it is asked to move); observer: the "
                                         "observer's disturbance force (Estimate.disturbance_n, the festo EKF's friction "
-                                        "state; the net still learns, hybrid while the observer has none). Training "
+                                        "state; the net still learns; an observer without one is refused, a NaN tick "
+                                        "uses hybrid). Training "
                                         "always uses the estimate's")
     compensation_switch_m_s: float = param(0.03, unit="m/s", min=0.0,
                                            doc="hybrid: the |v_est| from which the net is evaluated at the estimate alone. "

@@ -817,6 +817,7 @@ class FestoEKF(Observer):
     measures: tuple[str, ...] = ()
     predicts_motion = True
     estimates_acceleration = True
+    estimates_disturbance = True  # its friction state, in estimate.disturbance_n
     n_chambers = 2
     _uses_pressures = False
     friction_n = 0.0  # the friction force state (N, opposing +x motion) after the last step
@@ -963,6 +964,7 @@ class FestoFilterpyEKF(Observer):
     measures: tuple[str, ...] = ()
     predicts_motion = True
     estimates_acceleration = True
+    estimates_disturbance = True  # its friction state, in estimate.disturbance_n
     n_chambers = 2
     friction_n = 0.0
 
