@@ -362,11 +362,12 @@ def _cmd_study(args: argparse.Namespace) -> int:
         if args.workers is not None and args.workers < 1:
             print(f"error: --workers: {args.workers} must be >= 1", file=sys.stderr)
             raise SystemExit(2)
-        if args.repeats < 1:
+        if args.repeats is not None and args.repeats < 1:
             print(f"error: --repeats: {args.repeats} must be >= 1", file=sys.stderr)
             raise SystemExit(2)
         res = festo_study.run_study(config, args.overrides, workers=args.workers, seed=args.seed,
-                                    progress=not args.quiet, repeats=args.repeats)
+                                    progress=not args.quiet,
+                                    repeats=args.repeats if args.repeats is not None else festo_study.REPEATS)
         paths = festo_study.write(res, args.out, plots=not args.no_plots)
         print(festo_study.markdown(res))
         print("acceptance:", festo_study.acceptance(res))
@@ -463,8 +464,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True, metavar="FILE", help="scenario YAML (steps:, end_s:)")
     p.add_argument("--out", required=True, metavar="DIR", help="where report.json, plots and logs go")
     p.add_argument("--seed", type=int, default=None, help="plant RNG seed (default: ecu.seed)")
-    p.add_argument("--repeats", type=int, default=3, metavar="N",
-                   help="festo: runs per cell, plant seeds SEED, SEED+1, ...; the tables give the mean (default 3)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.set_defaults(func=_cmd_sil)
 
@@ -510,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sample-times", type=_csv("sample times in s", float), default=None, metavar="S,S",
                    help="observer steps in s (default: observers 1e-5,1e-4,1e-3; robustness 1e-3)")
     p.add_argument("--seed", type=int, default=None, help="plant RNG seed (default: ecu.seed)")
-    p.add_argument("--repeats", type=int, default=3, metavar="N",
+    p.add_argument("--repeats", type=int, default=None, metavar="N",
                    help="festo: runs per cell, plant seeds SEED, SEED+1, ...; the tables give the mean (default 3)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -189,8 +189,10 @@ def e2e_data_ids(message: Message) -> tuple[int, ...] | None:
         raise CodecError(f"{message.name}: has {attr_name} but no signal {', '.join(missing)}")
     crc = message.get_signal_by_name(CRC_SIGNAL)
     ctr = message.get_signal_by_name(COUNTER_SIGNAL)
-    if (crc.start, crc.length) != (0, 8) or (ctr.start, ctr.length) != (8, 4) or message.length < 2:
-        raise CodecError(f"{message.name}: E2E profile 2 needs CRC at bits 0-7 and Counter at bits 8-11")
+    if (crc.start, crc.length) != (0, 8) or (ctr.start, ctr.length) != (8, 4) or message.length < 2 \
+            or crc.byte_order != "little_endian" or ctr.byte_order != "little_endian":
+        raise CodecError(f"{message.name}: E2E profile 2 needs CRC at bits 0-7 and Counter at bits 8-11 "
+                         "(Intel byte order: the counter is the low nibble of byte 1)")
     if one is not None:
         return (int(one.value),) * 16
     text = str(many.value)

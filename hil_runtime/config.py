@@ -777,7 +777,7 @@ def _check_frames(p: _Problems, frames: FramesConfig, db: Any) -> Any:
             p.add(f"{where}.message", str(exc))
             protected = True
         if role in ("position", "command", "setpoint") and not protected:
-            p.add(f"{where}.message", f"control-relevant message {msg.name} is not E2E protected (no {codec.E2E_ATTRIBUTE} attribute)")
+            p.add(f"{where}.message", f"control-relevant message {msg.name} is not E2E protected (no {codec.E2E_ATTRIBUTE} or {codec.E2E_LIST_ATTRIBUTE} attribute)")
         ps = resolve_period(where, f.period_ms, msg)
         if ps is not None:
             f.period_s = ps

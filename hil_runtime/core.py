@@ -503,6 +503,8 @@ class RuntimeCore:
         receive = self.router.receive
         for f in frames:
             t_rx = f[3] if len(f) > 3 else t_s
+            if t_rx != t_rx:  # NaN: no receive time (as rx_frame)
+                t_rx = t_s
             rxf = receive(f[0], f[1], f[2])
             if rxf is not None:
                 self._accept(rxf, t_rx)

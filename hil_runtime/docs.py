@@ -18,6 +18,11 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
+def _cell(text: str) -> str:
+    """A Markdown table cell: a ``|`` in the text (``|s|``) would end the cell."""
+    return text.replace("|", "\\|")
+
+
 def plugin_reference() -> str:
     from . import rigs
 
@@ -28,7 +33,7 @@ def plugin_reference() -> str:
             lines += ["", f"### `model` of rig `{rig}` ({spec.model.__module__}.{spec.model.__name__})", "",
                       "| key | type | default | unit | description |", "|---|---|---|---|---|"]
             for key, typ, default, unit, doc in describe(spec.model):
-                lines.append(f"| `{key}` | {typ} | {_fmt(default)} | {unit} | {doc} |")
+                lines.append(f"| `{key}` | {typ} | {_fmt(default)} | {unit} | {_cell(doc)} |")
         model_fields = set() if spec.model is None else {r[0] for r in describe(spec.model)}
         for kind in ("observer", "controller", "plant"):
             for name in sorted(spec.plugin_table(kind)):
@@ -42,7 +47,7 @@ def plugin_reference() -> str:
                 for key, typ, default, unit, doc in describe(cls.Params):
                     if key in shared:
                         continue
-                    lines.append(f"| `{key}` | {typ} | {_fmt(default)} | {unit} | {doc} |")
+                    lines.append(f"| `{key}` | {typ} | {_fmt(default)} | {unit} | {_cell(doc)} |")
     return "\n".join(lines)
 
 

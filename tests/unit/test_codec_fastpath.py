@@ -535,6 +535,18 @@ def test_bad_data_id_lists_are_refused(tmp_path, attrs, msg):
     assert str(ei.value) == msg
 
 
+def test_a_big_endian_counter_is_refused_for_e2e(tmp_path):
+    """The data id is picked by the counter nibble of byte 1: a Motorola-order Counter at 8|4 is not
+    there, so profile 2 on it is refused (it would sign every frame with DataIDList[0])."""
+    path = tmp_path / "be.dbc"
+    path.write_text(_dbc_with('BA_ "E2EDataId" BO_ 16 9;\n').replace("SG_ Counter : 8|4@1+", "SG_ Counter : 8|4@0+")
+                    .replace("BO_ 16 P: 2 A", "BO_ 16 P: 3 A"))
+    with pytest.raises(CodecError) as ei:
+        TxFrame(codec.load_dbc(path), "P")
+    assert str(ei.value) == ("P: E2E profile 2 needs CRC at bits 0-7 and Counter at bits 8-11 (Intel byte order: the "
+                             "counter is the low nibble of byte 1)")
+
+
 def test_a_list_in_blanks_or_hex_and_one_id_for_all_are_the_same_profile(tmp_path):
     ids = [0x10 + k for k in range(16)]
     path = tmp_path / "ok.dbc"

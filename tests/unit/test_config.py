@@ -327,7 +327,7 @@ def test_messages_and_signals_missing_from_dbc(tmp_path, good_raw):
 
 def test_control_frames_must_be_e2e_protected(tmp_path, good_raw):
     errs = variant(tmp_path, good_raw, lambda raw: raw["frames"]["position"].update(message="SimTruthMotion", signal="TruePosition"))
-    assert "frames.position.message: control-relevant message SimTruthMotion is not E2E protected (no E2EDataId attribute)" in errs
+    assert "frames.position.message: control-relevant message SimTruthMotion is not E2E protected (no E2EDataId or E2EDataIDList attribute)" in errs
     assert "frames.truth.messages[1]: message SimTruthMotion is also a control input; truth frames must never reach the controller" in errs
 
 

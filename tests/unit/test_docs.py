@@ -30,6 +30,13 @@ def test_every_plugin_parameter_is_documented_in_the_reference():
                 assert f"`{key}`" in text, f"{kind} {name}: {key} missing from docs/configuration.md"
 
 
+def test_every_reference_row_has_its_five_cells():
+    """A ``|`` inside a description (``|s|``) is escaped: a row with more cells breaks the table."""
+    bad = [line[:80] for line in REFERENCE.read_text().splitlines()
+           if line.startswith("| `") and len(re.findall(r"(?<!\\)\|", line)) != 6]
+    assert bad == []
+
+
 def test_every_relative_link_resolves():
     pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
     broken = []

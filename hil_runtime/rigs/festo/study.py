@@ -15,7 +15,7 @@ Each run: the sine starts at 0.5 s around mid-stroke (100 mm), learns for at lea
 periods, then one period is judged (``tracking_window_s``): RMS and peak of the measured position
 minus the reference. Each cell runs ``repeats`` times with consecutive plant seeds (sensor noise,
 the sensors' linearity errors) and the tables give the mean: stick-slip at the reversals makes a
-single run's compensated RMS vary by up to +-25 % from seed to seed (docs/festo-study.md); the
+single run's compensated RMS vary by up to ~30 % from seed to seed (docs/festo-study.md); the
 JSON rows keep every run's value (``*_runs``). The seed does not say how long it trained or over
 which period it measured; docs/festo-study.md says how our numbers differ from the seed's and why.
 """
