@@ -220,8 +220,9 @@ class _Loop:
         """wall - monotonic (s), sampled between two wall reads: a sample whose bracket is wider
         than :data:`OFFSET_BRACKET_S` (the thread was preempted or lost the GIL between the reads)
         keeps the last good offset. A preempted single pair would shift every frame this tick
-        drains by the preemption: a backlog drained after a stall would then overlap the next
-        tick's frames in time and look like a second sender (docs/safety.md, "stream inconsistent")."""
+        drains by the preemption, and with it their freshness and the frame-rate check. (The false
+        "stream inconsistent" seen in the multi-process tier had another cause: frames drained by a
+        preempted tick were counted at the tick's time; RuntimeCore._accept counts their arrival.)"""
         wall = self.wall
         a = wall()
         c = self._clock()
